@@ -1,0 +1,19 @@
+"""amdcosim_physics: the one physics core of amd-cosim (pure numpy, no FMI import).
+
+The 3-story Bouc-Wen shear frame with a mass damper on floor 3 serves three
+roles: the plant FMU simulates it, the estimator propagates sigma points
+through it, and the controller integrates its reference model with it.
+Each FMU carries a private copy of this package under its own name.
+"""
+from .parameters import (N_STORIES, PAPER_MU, Configuration, DamperParameters,
+                         ParameterError, StructureParameters, check_mass_ratio,
+                         paper_structure)
+from .modal import (damper_from_design, natural_frequencies, optimum_damper,
+                    optimum_damper_ratios, shear_stiffness_matrix)
+from .dynamics import (DISPLACEMENT, HAVE_NUMBA, HYSTERETIC, N_PARAM, N_STATE, PARAM,
+                       STROKE, STROKE_RATE, VELOCITY, PlantModel, RK4Integrator,
+                       energy_rates, interstory_drift, parameter_vector, rk4_step,
+                       state_derivative)
+from .simulation import ENERGY_NAMES, N_RESPONSE, RESPONSE, PlantSimulator, simulate
+
+__all__ = [n for n in dir() if not n.startswith("_")]

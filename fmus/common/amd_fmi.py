@@ -1,0 +1,240 @@
+"""FMI 2.0 support shared by the amd-cosim FMUs (pythonfmu 0.7).
+
+``amd-cosim build`` copies this file into each FMU under a private name
+(``amd_plant_fmi``, ``amd_estimator_fmi``, ...), next to a private copy of the
+physics core, so every FMU is self-contained and two FMUs loaded into one
+Python interpreter never share a module by accident.
+
+What pythonfmu 0.7 leaves out and this module supplies:
+
+* units: ``unit`` on each Real and the ``UnitDefinitions`` they need;
+* ``ModelStructure``: outputs with their true input dependencies (``""`` when
+  an output does not depend directly on any input, which removes false
+  algebraic loops in a master), and ``InitialUnknowns``;
+* exception safety: pythonfmu turns any Python exception into fmi2Fatal.
+  ``do_step`` here catches it, logs the cause through the FMI logger with
+  status error, and returns fmi2Discard, so the master can stop cleanly and
+  keep its results; a failed initialisation is reported the same way at the
+  first step.
+
+The slave class must be written ``class Name(Fmi2Slave):`` in the FMU's
+module (pythonfmu's C loader finds the class with that pattern), so the
+modules import :class:`AmdSlave` under the name ``Fmi2Slave``.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib
+import os
+import shutil
+import sys
+import tempfile
+import traceback
+from pathlib import Path
+from xml.etree.ElementTree import Element, SubElement
+
+from pythonfmu import Fmi2Slave as _PythonFmuSlave
+from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
+from pythonfmu.variables import Boolean, Integer, Real, String
+
+#: base-unit exponents (kg, m, s, rad) of every unit an FMU port may carry
+UNIT_DEFINITIONS = {
+    "1": {},
+    "s": {"s": 1},
+    "m": {"m": 1},
+    "m/s": {"m": 1, "s": -1},
+    "m/s2": {"m": 1, "s": -2},
+    "N": {"kg": 1, "m": 1, "s": -2},
+    "kg": {"kg": 1},
+    "N/m": {"kg": 1, "s": -2},
+    "N.s/m": {"kg": 1, "s": -1},
+    "rad/s": {"rad": 1, "s": -1},
+    "J": {"kg": 1, "m": 2, "s": -2},
+    "1/s": {"s": -1},
+}
+
+PARAMETER, INPUT, OUTPUT, CALCULATED = "parameter", "input", "output", "calculatedParameter"
+_CAUSALITY = {PARAMETER: Fmi2Causality.parameter, INPUT: Fmi2Causality.input,
+              OUTPUT: Fmi2Causality.output, CALCULATED: Fmi2Causality.calculatedParameter}
+_TYPES = {float: Real, int: Integer, str: String, bool: Boolean}
+
+
+class AmdSlave(_PythonFmuSlave):
+    """pythonfmu slave with described, unit-carrying ports and safe stepping.
+
+    Subclasses declare ports with :meth:`port`, implement :meth:`initialize`
+    (called at exit of initialisation mode, after all parameters are set) and
+    :meth:`step`.
+    """
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._units: dict[str, str] = {}
+        self._depends: dict[str, tuple[str, ...] | None] = {}
+        self._failure: str | None = None
+
+    # -- declaring ports --------------------------------------------------
+    def port(self, name: str, causality: str, kind=float, *, unit: str | None = None,
+             description: str, start, getter=None, setter=None,
+             depends_on: tuple[str, ...] | None = ()):
+        """Register one FMI variable.
+
+        ``getter``/``setter`` default to an attribute of the same name.
+        ``depends_on`` lists the inputs an output depends on directly
+        (``()``: none; ``None``: all, the FMI default).
+        """
+        if kind is float and unit is None:
+            raise ValueError(f"port {name}: a Real port needs a unit")
+        if unit is not None and unit not in UNIT_DEFINITIONS:
+            raise ValueError(f"port {name}: unit {unit!r} is not in UNIT_DEFINITIONS")
+        cls = _TYPES[kind]
+        c = _CAUSALITY[causality]
+        if causality in (PARAMETER, CALCULATED):
+            variability = Fmi2Variability.fixed
+        elif kind is float:
+            variability = Fmi2Variability.continuous
+        else:
+            variability = Fmi2Variability.discrete
+        initial = None
+        if causality in (OUTPUT, CALCULATED):
+            initial = Fmi2Initial.approx
+        if getter is None:
+            if not hasattr(self, name):
+                setattr(self, name, start)
+            getter = (lambda n=name: getattr(self, n))
+        if setter is None and causality in (PARAMETER, INPUT):
+            setter = (lambda v, n=name: setattr(self, n, v))
+        var = cls(name, start=start, causality=c, variability=variability, initial=initial,
+                  description=description, getter=getter, setter=setter)
+        self.register_variable(var)
+        if unit is not None:
+            self._units[name] = unit
+        if causality == OUTPUT:
+            self._depends[name] = depends_on
+
+    # -- model description --------------------------------------------------
+    def to_xml(self, model_options=dict()) -> Element:
+        root = super().to_xml(model_options)
+        index = {}
+        for i, sv in enumerate(root.find("ModelVariables")):
+            index[sv.get("name")] = i + 1
+            unit = self._units.get(sv.get("name"))
+            if unit is not None:
+                sv.find("Real").set("unit", unit)
+        # UnitDefinitions go right after CoSimulation
+        used = sorted(set(self._units.values()))
+        units = Element("UnitDefinitions")
+        for u in used:
+            unit_el = SubElement(units, "Unit", name=u)
+            base = {k: str(v) for k, v in UNIT_DEFINITIONS[u].items()}
+            SubElement(unit_el, "BaseUnit", base)
+        children = list(root)
+        pos = [c.tag for c in children].index("CoSimulation") + 1
+        root.insert(pos, units)
+        # ModelStructure, rebuilt
+        old = root.find("ModelStructure")
+        root.remove(old)
+        structure = SubElement(root, "ModelStructure")
+        outputs = SubElement(structure, "Outputs")
+        initial_unknowns = []
+        for v in self.vars.values():
+            i = index[v.name]
+            if v.causality == Fmi2Causality.output:
+                dep = self._depends[v.name]
+                attrib = {"index": str(i)}
+                if dep is not None:
+                    attrib["dependencies"] = " ".join(str(index[d]) for d in dep)
+                    attrib["dependenciesKind"] = " ".join("dependent" for _ in dep)
+                SubElement(outputs, "Unknown", attrib)
+            if v.causality in (Fmi2Causality.output, Fmi2Causality.calculatedParameter):
+                initial_unknowns.append(i)
+        if initial_unknowns:
+            iu = SubElement(structure, "InitialUnknowns")
+            for i in sorted(initial_unknowns):
+                SubElement(iu, "Unknown", index=str(i))
+        return root
+
+    # -- life cycle --------------------------------------------------------
+    def initialize(self) -> None:  # pragma: no cover - overridden
+        """Validate parameters and build the model; raise ValueError naming the parameter."""
+
+    def step(self, current_time: float, step_size: float) -> None:  # pragma: no cover
+        raise NotImplementedError
+
+    def exit_initialization_mode(self):
+        try:
+            self.initialize()
+        except Exception as exc:  # reported, never fatal
+            self._failure = f"{type(exc).__name__}: {exc}"
+            self.log(f"{self.instance_name}: initialisation refused: {self._failure}",
+                     Fmi2Status.error)
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        if self._failure is not None:
+            self.log(f"{self.instance_name}: cannot step at t={current_time:.6g} s: "
+                     f"{self._failure}", Fmi2Status.error)
+            return False
+        try:
+            self.step(current_time, step_size)
+            return True
+        except Exception as exc:
+            self._failure = f"{type(exc).__name__}: {exc}"
+            detail = traceback.format_exc(limit=3)
+            self.log(f"{self.instance_name}: do_step failed at t={current_time:.6g} s: "
+                     f"{self._failure}\n{detail}", Fmi2Status.error)
+            return False
+
+
+def _tree_hash(folder: Path) -> str:
+    h = hashlib.sha256()
+    for f in sorted(folder.rglob("*.py")):
+        h.update(str(f.relative_to(folder)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def cache_root() -> Path:
+    """Where compiled kernels survive between FMU instantiations.
+
+    ``AMD_COSIM_CACHE`` if set, else ``$XDG_CACHE_HOME/amd-cosim`` or
+    ``~/.cache/amd-cosim``.
+    """
+    env = os.environ.get("AMD_COSIM_CACHE")
+    if env:
+        return Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "amd-cosim"
+
+
+def import_core(resources: Path, package: str):
+    """Import this FMU's private copy of the physics core.
+
+    fmpy and other hosts unpack an FMU into a fresh temporary folder each
+    time, where numba's on-disk cache would be lost. So the package is first
+    copied (once per content hash) to :func:`cache_root` and imported from
+    there; numba then reuses its compiled kernels. If that folder cannot be
+    written, the copy inside the FMU is imported and the kernels are compiled
+    afresh.
+    """
+    if package in sys.modules:
+        return sys.modules[package]
+    source = Path(resources) / package
+    location = Path(resources)
+    try:
+        target = cache_root() / f"{package}-{_tree_hash(source)}"
+        if not (target / package / "__init__.py").exists():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            tmp = Path(tempfile.mkdtemp(prefix=f".{package}-", dir=target.parent))
+            shutil.copytree(source, tmp / package)
+            try:
+                os.replace(tmp, target)
+            except OSError:  # another process won the race
+                shutil.rmtree(tmp, ignore_errors=True)
+        location = target
+    except OSError:
+        pass
+    sys.path.insert(0, str(location))
+    try:
+        return importlib.import_module(package)
+    finally:
+        sys.path.remove(str(location))

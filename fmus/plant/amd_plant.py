@@ -1,0 +1,166 @@
+"""Plant FMU: the 3-story Bouc-Wen shear frame with a mass damper on floor 3.
+
+A thin wrapper: every port maps onto the physics core (a private copy,
+``amd_plant_physics``, packed into this FMU by ``amd-cosim build``).
+
+Inputs ``a_g`` (m/s2) and ``U`` (N) are held over each communication step.
+Outputs are the values at the end of a step computed with the inputs that
+acted during it, so none depends directly on an input (ModelStructure says
+so, and a master sees no algebraic loop through the plant).
+"""
+from pathlib import Path
+
+from pythonfmu.default_experiment import DefaultExperiment
+
+from amd_plant_fmi import AmdSlave as Fmi2Slave
+from amd_plant_fmi import CALCULATED, INPUT, OUTPUT, PARAMETER, import_core
+
+core = import_core(Path(__file__).parent, "amd_plant_physics")
+
+_STORY_PARAMETERS = (
+    # name, unit, description
+    ("m", "kg", "mass of floor {i} (Table 1: m_s = 345.6 t)"),
+    ("k", "N/m", "initial stiffness k_{i} of story {i} (Table 1)"),
+    ("c", "N.s/m", "viscous damping c_{i} of story {i} (Table 1)"),
+    ("Dy", "m", "Bouc-Wen yield displacement D_y{i} of story {i} (Table 1)"),
+    ("n", "1", "Bouc-Wen exponent n of story {i} (Table 1)"),
+    ("alpha", "1", "post- to pre-yield stiffness ratio alpha of story {i} (Table 2)"),
+    ("A", "1", "Bouc-Wen A of story {i} (Table 2)"),
+    ("beta", "1", "Bouc-Wen beta of story {i} (Table 2)"),
+    ("gamma", "1", "Bouc-Wen gamma of story {i} (Table 2)"),
+)
+
+#: response vector of the core -> (port name, unit, description)
+_RESPONSE_PORTS = {
+    "displacement": [
+        ("displacement_1", "m", "x_1: floor 1 displacement relative to the ground"),
+        ("displacement_2", "m", "x_2: floor 2 displacement relative to the ground"),
+        ("displacement_3", "m", "x_3: floor 3 displacement relative to the ground"),
+        ("damper_stroke", "m", "x_4: damper displacement relative to floor 3"),
+    ],
+    "velocity": [
+        ("velocity_1", "m/s", "dx_1/dt: floor 1 velocity relative to the ground"),
+        ("velocity_2", "m/s", "dx_2/dt: floor 2 velocity relative to the ground"),
+        ("velocity_3", "m/s", "dx_3/dt: floor 3 velocity relative to the ground"),
+        ("damper_velocity", "m/s", "dx_4/dt: damper velocity relative to floor 3"),
+    ],
+    "abs_acceleration": [
+        ("abs_acceleration_1", "m/s2", "absolute acceleration of floor 1 (true)"),
+        ("abs_acceleration_2", "m/s2", "absolute acceleration of floor 2 (true)"),
+        ("abs_acceleration_3", "m/s2", "absolute acceleration of floor 3 (true)"),
+        ("damper_abs_acceleration", "m/s2", "absolute acceleration of the damper mass (true)"),
+    ],
+    "measured_acceleration": [
+        ("measured_acceleration_1", "m/s2", "floor 1 absolute acceleration plus sensor noise"),
+        ("measured_acceleration_2", "m/s2", "floor 2 absolute acceleration plus sensor noise"),
+        ("measured_acceleration_3", "m/s2", "floor 3 absolute acceleration plus sensor noise"),
+        ("measured_damper_acceleration", "m/s2",
+         "damper-mass absolute acceleration plus sensor noise"),
+    ],
+    "interstory_drift": [
+        (f"interstory_drift_{i}", "m", f"y_{i}: interstory drift of story {i}") for i in (1, 2, 3)
+    ],
+    "hysteretic_state": [
+        (f"hysteretic_state_{i}", "1", f"z_{i}: Bouc-Wen hysteretic state of story {i} (eq. 6b)")
+        for i in (1, 2, 3)
+    ],
+    "story_force": [
+        (f"story_force_{i}", "N",
+         f"F_{i} = c dy + alpha k y + (1-alpha) k Dy z: restoring force of story {i}")
+        for i in (1, 2, 3)
+    ],
+    "energy": [
+        ("energy_input", "J", "ground-motion input energy -int a_g sum m_j v_j dt"),
+        ("energy_actuator", "J", "work of the actuator int U dx_4 dt"),
+        ("energy_kinetic", "J", "kinetic energy relative to the ground"),
+        ("energy_elastic", "J", "energy stored in the linear springs (alpha k, k_a)"),
+        ("energy_viscous", "J", "energy dissipated by the dashpots (c_i, c_a)"),
+        ("energy_hysteretic", "J", "work of the hysteretic story forces (1-alpha) k Dy z"),
+    ],
+}
+
+
+class AmdPlant(Fmi2Slave):
+    """3-story Bouc-Wen shear frame with a tuned/active mass damper on floor 3."""
+
+    author = "amd-cosim developers"
+    description = ("3-story Bouc-Wen shear frame with a mass damper on floor 3 "
+                   "(none, locked, tmd or amd), driven by a_g and the actuator force U")
+    license = "MIT"
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=100.0, step_size=0.001)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        nominal = core.paper_structure()
+        self.port("configuration", PARAMETER, str, start="tmd",
+                  description="damper configuration: none | locked | tmd | amd")
+        for name, unit, text in _STORY_PARAMETERS:
+            values = getattr(nominal, name)
+            for i in (1, 2, 3):
+                self.port(f"{name}_{i}", PARAMETER, unit=unit, start=float(values[i - 1]),
+                          description=text.format(i=i))
+        self.port("mu", PARAMETER, unit="1", start=core.PAPER_MU,
+                  description="damper mass ratio mu = m_a / (m_1 + m_2 + m_3) (eq. 4)")
+        self.port("damper_design", PARAMETER, str, start="eq4",
+                  description="eq4: k_a, c_a from the optimum TMD formulas; "
+                              "manual: from k_a_manual, c_a_manual")
+        self.port("k_a_manual", PARAMETER, unit="N/m", start=0.0,
+                  description="damper stiffness used when damper_design = manual")
+        self.port("c_a_manual", PARAMETER, unit="N.s/m", start=0.0,
+                  description="damper damping used when damper_design = manual")
+        self.port("substeps", PARAMETER, int, start=1,
+                  description="RK4 sub-steps per communication step")
+        self.port("noise_rms", PARAMETER, unit="m/s2", start=0.0,
+                  description="RMS of the Gaussian noise added to measured accelerations")
+        self.port("noise_seed", PARAMETER, int, start=0,
+                  description="seed of the sensor-noise generator")
+        self.port("a_g", INPUT, unit="m/s2", start=0.0,
+                  description="ground acceleration a_g")
+        self.port("U", INPUT, unit="N", start=0.0,
+                  description="actuator force U on the damper mass (reaction on floor 3); "
+                              "used only when configuration = amd")
+
+        self._sim = None
+        self._response = core.PlantSimulator(core.PlantModel.build()).response.copy()
+        for group, ports in _RESPONSE_PORTS.items():
+            sl = core.RESPONSE[group]
+            for offset, (name, unit, text) in enumerate(ports):
+                j = sl.start + offset
+                self.port(name, OUTPUT, unit=unit, start=0.0, description=text,
+                          getter=(lambda j=j: self._response[j]), depends_on=())
+
+        self._derived = {"omega_1": 0.0, "omega_2": 0.0, "omega_3": 0.0,
+                         "m_a": 0.0, "k_a": 0.0, "c_a": 0.0}
+        for i in (1, 2, 3):
+            self.port(f"omega_{i}", CALCULATED, unit="rad/s", start=0.0,
+                      description=f"natural circular frequency {i} of the bare frame "
+                                  "at initial stiffness",
+                      getter=(lambda n=f"omega_{i}": self._derived[n]))
+        for name, unit, text in (("m_a", "kg", "damper mass mu (m_1+m_2+m_3)"),
+                                 ("k_a", "N/m", "damper stiffness (eq. 4 or manual)"),
+                                 ("c_a", "N.s/m", "damper damping (eq. 4 or manual)")):
+            self.port(name, CALCULATED, unit=unit, start=0.0, description=text,
+                      getter=(lambda n=name: self._derived[n]))
+
+    def _structure(self):
+        fields = {}
+        for name, _, _ in _STORY_PARAMETERS:
+            fields[name] = [float(getattr(self, f"{name}_{i}")) for i in (1, 2, 3)]
+        return core.StructureParameters(**fields)
+
+    def initialize(self):
+        model = core.PlantModel.build(
+            structure=self._structure(), mu=float(self.mu),
+            configuration=self.configuration, damper_design=self.damper_design,
+            k_a=float(self.k_a_manual), c_a=float(self.c_a_manual))
+        self._sim = core.PlantSimulator(model, substeps=int(self.substeps),
+                                        noise_rms=float(self.noise_rms),
+                                        noise_seed=int(self.noise_seed))
+        self._response = self._sim.response
+        omega, _ = core.natural_frequencies(model.structure)
+        for i in range(3):
+            self._derived[f"omega_{i + 1}"] = float(omega[i])
+        self._derived.update(m_a=model.damper.m_a, k_a=model.damper.k_a, c_a=model.damper.c_a)
+
+    def step(self, current_time, step_size):
+        self._sim.step(float(self.a_g), float(self.U), step_size)

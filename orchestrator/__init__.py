@@ -1,0 +1,1 @@
+"""amd-cosim orchestrator: records, FMU build, fmpy master and command line."""

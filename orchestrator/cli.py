@@ -1,0 +1,119 @@
+"""The ``amd-cosim`` command."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from . import build
+from .fmi_host import FmiCallError
+from .master import MasterError
+from .records import load_record, write_fmpy_input
+
+
+def _add_record_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--record", default="elcentro",
+                   help="elcentro (embedded PEER RSN6 ELC180, default), elcentro-s00e "
+                        "(shared USGS S00E) or a file path (.AT2 or plain text)")
+    p.add_argument("--record-dt", type=float, default=None,
+                   help="sample interval (s) of a plain-text file of values")
+    p.add_argument("--record-units", default=None, help="g, m/s2 or cm/s2 for plain-text files")
+    p.add_argument("--record-layout", default="auto", choices=["auto", "values", "columns"],
+                   help="plain text: values (read row by row) or columns (time, acceleration)")
+    p.add_argument("--pga", type=float, default=4.9,
+                   help="target peak ground acceleration in m/s2 (default 4.9 = 490 Gal)")
+    p.add_argument("--duration", type=float, default=100.0, help="run length in s (default 100)")
+    p.add_argument("--step", type=float, default=0.001,
+                   help="communication step in s (default 0.001, 1 kHz)")
+
+
+def _scenario(args):
+    from .scenario import Scenario, parse_sets
+    record = load_record(args.record, dt=args.record_dt, units=args.record_units,
+                         layout=args.record_layout)
+    return Scenario(record=record, pga=args.pga, duration=args.duration, step=args.step,
+                    sets=parse_sets(getattr(args, "set", None)))
+
+
+def cmd_build(args) -> int:
+    for p in build.build_all(args.out):
+        print(p)
+    return 0
+
+
+def cmd_run(args) -> int:
+    from .scenario import print_summary, run_scenario
+    scenario = _scenario(args)
+    strategies = [s.strip() for s in args.strategies.split(",") if s.strip()]
+    out = Path(args.out) if args.out else Path("results") / scenario.name
+    print(f"scenario {scenario.name}: {scenario.record.name} ({scenario.record.source}) "
+          f"scaled to {scenario.pga:g} m/s2, {scenario.duration:g} s at {1 / scenario.step:g} Hz",
+          file=sys.stderr)
+    metrics = run_scenario(scenario, strategies, out, Path(args.fmus), progress=not args.quiet)
+    print_summary(metrics)
+    print(f"results written to {out}/ ({', '.join(s + '.csv' for s in strategies)}, metrics.json)")
+    return 0
+
+
+def cmd_info(args) -> int:
+    from .scenario import modal_summary, parse_sets
+    fmus = build.ensure_built(Path(args.fmus), ["plant"])
+    m = modal_summary(fmus["plant"], parse_sets(args.set).get("plant", {}))
+    print(json.dumps(m, indent=2))
+    return 0
+
+
+def cmd_export_record(args) -> int:
+    scenario = _scenario(args)
+    a_g = scenario.ground_acceleration()
+    path = write_fmpy_input(args.out, a_g, scenario.step)
+    print(f"wrote {path}: {len(a_g)} samples of a_g at {scenario.step:g} s, "
+          f"peak {max(abs(a_g)):.4g} m/s2")
+    return 0
+
+
+def make_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="amd-cosim", description=__doc__)
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("build", help="build every FMU into build/fmus/")
+    p.add_argument("--out", default=str(build.DEFAULT_OUT))
+    p.set_defaults(func=cmd_build)
+
+    p = sub.add_parser("run", help="run the paper scenario through the FMUs")
+    _add_record_options(p)
+    p.add_argument("--strategies", default="none,tmd", help="comma list of none, tmd")
+    p.add_argument("--set", action="append", metavar="NAME=VALUE",
+                   help="FMU parameter, e.g. k_1=9e7 or plant.alpha_1=0.4 (repeatable)")
+    p.add_argument("--out", default=None, help="output folder (default results/<scenario>)")
+    p.add_argument("--fmus", default=str(build.DEFAULT_OUT), help="folder of the built FMUs")
+    p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("info", help="print natural frequencies and the damper parameters")
+    p.add_argument("--set", action="append", metavar="NAME=VALUE")
+    p.add_argument("--fmus", default=str(build.DEFAULT_OUT))
+    p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("export-record", help="write a scaled record as an fmpy --input-file CSV")
+    _add_record_options(p)
+    p.add_argument("--out", default="elcentro.csv")
+    p.set_defaults(func=cmd_export_record)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = make_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError, FmiCallError, MasterError, RuntimeError) as exc:
+        print(f"amd-cosim: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("amd-cosim: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

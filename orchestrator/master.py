@@ -1,0 +1,180 @@
+"""Fixed-step co-simulation master on fmpy (Gauss-Seidel or Jacobi).
+
+Connections are given once, by name (``"plant.abs_acceleration_1"`` ->
+``"estimator.measured_acceleration_1"``); value references are resolved when
+the system is built, and the structure is validated then: an unknown name, a
+causality mismatch, or an input that is neither connected, fed from an
+external signal nor explicitly left at its start value is an error before
+the first step.
+
+Per step k (t_k = k h from an integer counter, no accumulated drift), in
+Gauss-Seidel order the components are stepped one after the other, each
+reading the newest outputs of those before it: a component that comes later
+in the order (for example the controller, after the plant) acts on the next
+step, i.e. U computed at step k acts on the plant over step k+1.
+"""
+from __future__ import annotations
+
+import sys
+import time as _time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .fmi_host import Component, FmiCallError, SystemStructureError
+
+
+class MasterError(RuntimeError):
+    """A run stopped early; ``partial`` holds the results up to the failure."""
+
+    def __init__(self, message: str, partial: "Results"):
+        super().__init__(message)
+        self.partial = partial
+
+
+@dataclass
+class Results:
+    """Recorded outputs: ``time`` (n,) and, per instance, an (n, m) array with ``names``."""
+
+    time: np.ndarray
+    data: dict[str, np.ndarray]
+    names: dict[str, list[str]]
+    wall_s: float = 0.0
+    steps_done: int = 0
+    extra: dict = field(default_factory=dict)
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        inst, var = key.split(".", 1)
+        return self.data[inst][:, self.names[inst].index(var)]
+
+
+def _split(ref: str) -> tuple[str, str]:
+    if "." not in ref:
+        raise SystemStructureError(f"{ref!r}: expected 'instance.variable'")
+    return tuple(ref.split(".", 1))  # type: ignore[return-value]
+
+
+class Master:
+    """Fixed-step master over :class:`Component` instances, in the given order."""
+
+    def __init__(self, components: list[Component], connections: list[tuple[str, str]],
+                 external: dict[str, np.ndarray] | None = None,
+                 record: dict[str, list[str]] | None = None,
+                 unconnected_ok: set[str] | frozenset = frozenset(),
+                 scheme: str = "gauss-seidel"):
+        if scheme not in ("gauss-seidel", "jacobi"):
+            raise SystemStructureError(f"scheme {scheme!r}: expected gauss-seidel or jacobi")
+        self.scheme = scheme
+        self.components = components
+        self.index = {c.name: i for i, c in enumerate(components)}
+        if len(self.index) != len(components):
+            raise SystemStructureError("instance names must be unique")
+        external = dict(external or {})
+        record = dict(record or {})
+        # resolve and validate every connection
+        sources: dict[str, tuple] = {}
+        for src, dst in connections:
+            si, sv = _split(src)
+            di, dv = _split(dst)
+            for inst in (si, di):
+                if inst not in self.index:
+                    raise SystemStructureError(f"connection {src} -> {dst}: no instance {inst!r}")
+            self.components[self.index[si]].variable(sv, {"output"})
+            self.components[self.index[di]].variable(dv, {"input"})
+            if dst in sources or dst in external:
+                raise SystemStructureError(f"input {dst} is connected twice")
+            sources[dst] = ("conn", si, sv)
+        for dst, signal in external.items():
+            di, dv = _split(dst)
+            if di not in self.index:
+                raise SystemStructureError(f"external signal -> {dst}: no instance {di!r}")
+            self.components[self.index[di]].variable(dv, {"input"})
+            sources[dst] = ("ext", np.ascontiguousarray(signal, dtype=float))
+        for c in components:
+            for name in c.names("input"):
+                ref = f"{c.name}.{name}"
+                if ref not in sources and ref not in unconnected_ok:
+                    raise SystemStructureError(
+                        f"input {ref} is not connected (connect it, feed it, or list it "
+                        "as left at its start value)")
+        # per component: inputs it sets, outputs it reads
+        self._inputs = []
+        needed_out = {c.name: list(record.get(c.name, [])) for c in components}
+        for dst, s in sources.items():
+            if s[0] == "conn" and s[2] not in needed_out[s[1]]:
+                needed_out[s[1]].append(s[2])
+        for c in components:
+            for v in record.get(c.name, []):
+                c.variable(v, {"output", "calculatedParameter", "local", "parameter", "input"})
+        self.record = needed_out
+        self._sources = sources
+        self.external = {k: v[1] for k, v in sources.items() if v[0] == "ext"}
+
+    def run(self, start_values: dict[str, dict], step: float, n_steps: int,
+            progress: bool = False, label: str = "") -> Results:
+        comps = self.components
+        for c in comps:
+            c.set_start_values(start_values.get(c.name, {}))
+        for c in comps:
+            c.initialize(0.0, n_steps * step)
+        for key, sig in self.external.items():
+            if len(sig) < n_steps:
+                raise SystemStructureError(
+                    f"external signal for {key} has {len(sig)} samples, the run needs {n_steps}")
+        # bind buffers
+        in_bufs, out_bufs, plans = [], [], []
+        for c in comps:
+            names_in = [k.split(".", 1)[1] for k in self._sources if k.startswith(c.name + ".")]
+            i_buf, o_buf = c.bind(names_in, self.record[c.name])
+            in_bufs.append(i_buf)
+            out_bufs.append(o_buf)
+        for ci, c in enumerate(comps):
+            plan = []
+            for j, key in enumerate(k for k in self._sources if k.startswith(c.name + ".")):
+                s = self._sources[key]
+                if s[0] == "ext":
+                    plan.append((j, "ext", s[1], 0))
+                else:
+                    plan.append((j, "conn", self.index[s[1]], self.record[s[1]].index(s[2])))
+            plans.append(plan)
+        data = {c.name: np.full((n_steps + 1, len(self.record[c.name])), np.nan) for c in comps}
+        for ci, c in enumerate(comps):
+            c.read_outputs()
+            data[c.name][0] = out_bufs[ci]
+        times = np.arange(n_steps + 1) * step
+        jacobi = self.scheme == "jacobi"
+        prev = [o.copy() for o in out_bufs]
+        wall0 = _time.perf_counter()
+        k = 0
+        report_every = max(1, n_steps // 20)
+        try:
+            for k in range(n_steps):
+                t = k * step
+                if jacobi:
+                    for ci in range(len(comps)):
+                        prev[ci][:] = out_bufs[ci]
+                for ci, c in enumerate(comps):
+                    buf = in_bufs[ci]
+                    for j, kind, src, idx in plans[ci]:
+                        if kind == "ext":
+                            buf[j] = src[k]
+                        else:
+                            buf[j] = prev[src][idx] if jacobi else out_bufs[src][idx]
+                    c.set_inputs()
+                    c.do_step(t, step)
+                    c.read_outputs()
+                    data[c.name][k + 1] = out_bufs[ci]
+                if progress and (k + 1) % report_every == 0:
+                    print(f"\r  {label} {100 * (k + 1) / n_steps:5.1f} %  t = {(k + 1) * step:7.2f} s",
+                          end="", file=sys.stderr, flush=True)
+            k = n_steps
+        except FmiCallError as exc:
+            partial = Results(times[:k + 1], {n: d[:k + 1] for n, d in data.items()},
+                              self.record, _time.perf_counter() - wall0, k)
+            raise MasterError(str(exc), partial) from exc
+        finally:
+            if progress:
+                print(file=sys.stderr)
+            for c in comps:
+                c.terminate()
+        return Results(times, data, self.record, _time.perf_counter() - wall0, n_steps)
