@@ -113,9 +113,9 @@ class StructureParameters:
         def check(name, arr, ok, what):
             for i, v in enumerate(arr):
                 if not math.isfinite(v):
-                    raise ParameterError(f"{name}_{i + 1} = {v!r} is not a finite number")
+                    raise ParameterError(f"{name}_{i + 1} = {float(v)!r} is not a finite number")
                 if not ok(v):
-                    raise ParameterError(f"{name}_{i + 1} = {v!r}: {what}")
+                    raise ParameterError(f"{name}_{i + 1} = {float(v)!r}: {what}")
         check("m", self.m, lambda v: v > 0, "floor mass must be positive (kg)")
         check("k", self.k, lambda v: v > 0, "story stiffness must be positive (N/m)")
         check("c", self.c, lambda v: v >= 0, "story damping must not be negative (N*s/m)")
@@ -129,7 +129,7 @@ class StructureParameters:
         for i in range(N_STORIES):
             if self.beta[i] + self.gamma[i] <= 0:
                 raise ParameterError(
-                    f"beta_{i + 1} + gamma_{i + 1} = {self.beta[i] + self.gamma[i]!r}: "
+                    f"beta_{i + 1} + gamma_{i + 1} = {float(self.beta[i] + self.gamma[i])!r}: "
                     "must be positive for a bounded hysteresis loop "
                     "(|z| <= (A/(beta+gamma))^(1/n))")
         return self
@@ -164,9 +164,9 @@ class DamperParameters:
             ("c_a", self.c_a, self.c_a >= 0, "damper damping must not be negative (N*s/m)"),
         ):
             if not math.isfinite(v):
-                raise ParameterError(f"{name} = {v!r} is not a finite number")
+                raise ParameterError(f"{name} = {float(v)!r} is not a finite number")
             if not ok:
-                raise ParameterError(f"{name} = {v!r}: {what}")
+                raise ParameterError(f"{name} = {float(v)!r}: {what}")
         return self
 
 

@@ -82,7 +82,8 @@ class Component:
         self._callbacks.logger = self._logger_ref
         self._callbacks.allocateMemory = defaultCallbacks.allocateMemory
         self._callbacks.freeMemory = defaultCallbacks.freeMemory
-        self._call("fmi2Instantiate", self.slave.instantiate, callbacks=self._callbacks)
+        self._call("fmi2Instantiate", self.slave.instantiate, callbacks=self._callbacks,
+                   loggingOn=True)
         self._in_vr = self._out_vr = None
 
     # -- checked calls ------------------------------------------------------

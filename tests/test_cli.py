@@ -1,0 +1,74 @@
+"""The amd-cosim command end to end (short runs; the 100 s runs are marked `paper`)."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+EXE = str(Path(sys.executable).parent / "amd-cosim")
+
+
+def run(*args, cwd=None):
+    return subprocess.run([EXE, *args], capture_output=True, text=True, cwd=cwd, timeout=1800)
+
+
+def check_metrics(m, strategies):
+    assert len(m["modal"]["omega_rad_s"]) == 3
+    assert set(m["modal"]["amd"]) == {"m_a", "k_a", "c_a"}
+    for s in strategies:
+        r = m["runs"][s]
+        for key in ("peak_drift_m", "l2_drift_m", "rms_drift_m", "peak_abs_acc_m_s2"):
+            assert len(r[key]) == 3 and all(np.isfinite(r[key])), key
+        assert r["wall_s"] > 0
+        assert ("peak_stroke_m" in r) == (s != "none")
+        assert abs(r["energy_balance_error"]) < 5e-3
+
+
+def test_run_short(tmp_path, fmu_dir):
+    p = run("run", "--duration", "5", "--out", str(tmp_path / "r"), "--fmus", str(fmu_dir),
+            "--quiet", "--set", "noise_rms=0.0")
+    assert p.returncode == 0, p.stderr
+    m = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    check_metrics(m, ["none", "tmd"])
+    data = np.genfromtxt(tmp_path / "r" / "tmd.csv", delimiter=",", names=True)
+    assert len(data) == 5001 and "interstory_drift_1" in data.dtype.names
+    assert "natural frequencies" in p.stdout
+
+
+def test_run_errors_are_one_line_messages(tmp_path, fmu_dir):
+    p = run("run", "--duration", "1", "--out", str(tmp_path / "r"), "--fmus", str(fmu_dir),
+            "--set", "k_9=1")
+    assert p.returncode == 2 and "no variable named 'k_9'" in p.stderr and "Traceback" not in p.stderr
+    p = run("run", "--duration", "1", "--out", str(tmp_path / "r"), "--fmus", str(fmu_dir),
+            "--set", "m_1=-3")
+    assert p.returncode == 2 and "m_1 = -3.0" in p.stderr and "Traceback" not in p.stderr
+    p = run("run", "--record", str(tmp_path / "nope.txt"))
+    assert p.returncode == 2 and "nope.txt" in p.stderr
+    p = run("run", "--strategies", "lqr", "--duration", "1", "--fmus", str(fmu_dir),
+            "--out", str(tmp_path / "r"))
+    assert p.returncode == 2 and "unknown strategy 'lqr'" in p.stderr
+
+
+def test_export_record_and_info(tmp_path, fmu_dir, shared_data):
+    p = run("export-record", "--record", str(shared_data / "elcentro_1940_s00e.txt"),
+            "--record-dt", "0.02", "--record-units", "cm/s2", "--duration", "60",
+            "--out", str(tmp_path / "s00e.csv"))
+    assert p.returncode == 0, p.stderr
+    d = np.loadtxt(tmp_path / "s00e.csv", delimiter=",", skiprows=1)
+    assert d.shape == (60001, 2) and np.max(np.abs(d[:, 1])) == pytest.approx(4.9)
+    p = run("info", "--fmus", str(fmu_dir))
+    assert p.returncode == 0 and json.loads(p.stdout)["omega_rad_s"][0] == pytest.approx(6.8516, abs=1e-4)
+
+
+@pytest.mark.paper
+@pytest.mark.parametrize("record", ["elcentro", "elcentro-s00e"])
+def test_paper_run_none_and_tmd(tmp_path, fmu_dir, record, shared_data, monkeypatch):
+    """The full 100 s, 1 kHz, 490 Gal runs on both versions of El Centro."""
+    monkeypatch.setenv("AMD_COSIM_DATA", str(shared_data))
+    p = run("run", "--record", record, "--out", str(tmp_path / record), "--fmus", str(fmu_dir), "--quiet")
+    assert p.returncode == 0, p.stderr
+    m = json.loads((tmp_path / record / "metrics.json").read_text())
+    check_metrics(m, ["none", "tmd"])
+    print(p.stdout)
