@@ -18,7 +18,7 @@ def test_embedded_peer_record():
 def test_shared_s00e_record_and_the_two_versions_peaks(shared_data):
     s = elcentro_s00e(shared_data)
     assert s.dt == 0.02 and len(s.acceleration) == 2688
-    assert s.pga == pytest.approx(3.41705, abs=1e-9)     # 341.705 cm/s2, the file's header
+    assert s.pga == pytest.approx(3.41705, abs=1e-9)     # the peak the file's header states
     p = elcentro_peer()
     # two processings of the same station and component: peaks within 25 % of each other,
     # at about the same time (2.1 s into the S00E record)
