@@ -12,8 +12,14 @@ from .modal import (damper_from_design, natural_frequencies, optimum_damper,
                     optimum_damper_ratios, shear_stiffness_matrix)
 from .dynamics import (DISPLACEMENT, HAVE_NUMBA, HYSTERETIC, N_PARAM, N_STATE, PARAM,
                        STROKE, STROKE_RATE, VELOCITY, PlantModel, RK4Integrator,
-                       energy_rates, interstory_drift, parameter_vector, rk4_step,
+                       energy_rates, hysteretic_state_from_equilibrium, interstory_drift,
+                       parameter_vector, rk4_step,
                        state_derivative)
 from .simulation import ENERGY_NAMES, N_RESPONSE, RESPONSE, PlantSimulator, simulate
+
+from .estimation import (HEALTH_COVARIANCE_REPAIRED, HEALTH_INNOVATION_INCONSISTENT,
+                         HEALTH_MEASUREMENT_REFUSED, HEALTH_OK, HEALTH_OUT_OF_BOUNDS,
+                         OBSERVERS, PARAMETER_NAMES, BoucWenUKF, MerweScaledSigmaPoints,
+                         ObserverSettings, SymmetricSigmaPoints, parse_known)
 
 __all__ = [n for n in dir() if not n.startswith("_")]

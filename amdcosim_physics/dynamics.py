@@ -314,6 +314,49 @@ def rk4_step(x: np.ndarray, a_g: float, U: float, p: np.ndarray, config: int,
     return out
 
 
+@njit(cache=True)
+def _equilibrium_z_row(x, p, config, acc, U, out):
+    """Kernel of :func:`hysteretic_state_from_equilibrium` for one state (eq. 18)."""
+    damper = 0.0
+    if config >= 2:
+        damper = p[_KA] * x[3] + p[_CA] * x[7] - (U if config == 3 else 0.0)
+    inertia = 0.0
+    for i in range(2, -1, -1):
+        m = p[_M + i] + (p[_MA] if (i == 2 and config == 1) else 0.0)
+        inertia += m * acc[i]
+        y = x[i] - (x[i - 1] if i > 0 else 0.0)
+        dy = x[4 + i] - (x[3 + i] if i > 0 else 0.0)
+        alpha, k = p[_ALPHA + i], p[_K + i]
+        denom = (1.0 - alpha) * k * p[_DY + i]
+        F = -inertia + damper
+        if denom > 0.0:
+            out[i] = (F - p[_C + i] * dy - alpha * k * y) / denom
+        else:
+            out[i] = np.nan
+
+
+def hysteretic_state_from_equilibrium(x: np.ndarray, p: np.ndarray, config: int,
+                                      abs_acceleration: np.ndarray, U: float,
+                                      out: np.ndarray | None = None) -> np.ndarray:
+    """z_1..z_3 from force equilibrium, eq. 18, given states and measured accelerations.
+
+    Cutting the frame above story i, the story force F_i balances the inertia
+    of the floors above and the damper's force on floor 3::
+
+        F_i = -sum_{j >= i} m_j a_j + (k_a x_4 + c_a dx_4 - U)    (a_j absolute)
+
+    and F_i = c_i dy_i + alpha_i k_i y_i + (1 - alpha_i) k_i Dy_i z_i is solved
+    for z_i. This is the paper's eq. 18 (there with m_j = m_s); ``locked`` lumps
+    m_a into floor 3 and ``none`` has no damper term. ``x`` is one state
+    ``(11,)``, ``abs_acceleration`` the three floor accelerations (m/s2).
+    Returns NaN for a story with (1 - alpha_i) k_i Dy_i = 0 (no hysteresis).
+    """
+    out = np.empty(3) if out is None else out
+    _equilibrium_z_row(np.asarray(x, dtype=float), np.asarray(p, dtype=float), int(config),
+                       np.asarray(abs_acceleration, dtype=float), float(U), out)
+    return out
+
+
 def interstory_drift(floor_values: np.ndarray) -> np.ndarray:
     """y_i = x_i - x_(i-1) with x_0 = 0, from floor values ``(..., >=3)``.
 
