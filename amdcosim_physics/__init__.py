@@ -19,7 +19,8 @@ from .simulation import ENERGY_NAMES, N_RESPONSE, RESPONSE, PlantSimulator, simu
 
 from .estimation import (HEALTH_COVARIANCE_REPAIRED, HEALTH_INNOVATION_INCONSISTENT,
                          HEALTH_MEASUREMENT_REFUSED, HEALTH_OK, HEALTH_OUT_OF_BOUNDS,
-                         OBSERVERS, PARAMETER_NAMES, BoucWenUKF, MerweScaledSigmaPoints,
+                         INVARIANT_NAMES, OBSERVERS, PARAMETER_NAMES, BoucWenUKF,
+                         equivalent_parameters, identifiable_combinations, MerweScaledSigmaPoints,
                          ObserverSettings, SymmetricSigmaPoints, parse_known)
 
 __all__ = [n for n in dir() if not n.startswith("_")]

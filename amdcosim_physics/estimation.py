@@ -71,12 +71,10 @@ def _fill_param_rows(S, kind, scol, tstart, tcount, nom, Pb):
 
 
 @njit(cache=True)
-def _ukf_predict(x, P, Q, sigmas, Wm, Wc, scale, center, kind, scol, tstart, tcount, nom,
-                 Pb, X, a_g, U, config, h, substeps, work, ework, no_energy):
-    """Sigma points (A.2), propagation through the core (A.4), mean and covariance (A.5)."""
+def _draw_sigmas(x, P, scale, center, sigmas):
+    """Sigma points x, x +/- columns of the Cholesky factor of scale * P (eq. A.2)."""
     n = x.shape[0]
     L = np.linalg.cholesky(scale * P)
-    N = sigmas.shape[0]
     off = 0
     if center:
         sigmas[0, :] = x
@@ -85,6 +83,15 @@ def _ukf_predict(x, P, Q, sigmas, Wm, Wc, scale, center, kind, scol, tstart, tco
         for j in range(n):
             sigmas[off + i, j] = x[j] + L[j, i]
             sigmas[off + n + i, j] = x[j] - L[j, i]
+
+
+@njit(cache=True)
+def _ukf_predict(x, P, Q, sigmas, Wm, Wc, scale, center, kind, scol, tstart, tcount, nom,
+                 Pb, X, a_g, U, config, h, substeps, work, ework, no_energy):
+    """Sigma points (A.2), propagation through the core (A.4), mean and covariance (A.5)."""
+    n = x.shape[0]
+    N = sigmas.shape[0]
+    _draw_sigmas(x, P, scale, center, sigmas)
     _fill_param_rows(sigmas, kind, scol, tstart, tcount, nom, Pb)
     for r in range(N):
         for j in range(N_STATE):
@@ -232,6 +239,7 @@ class ObserverSettings:
     q_parameter_std: float = 1e-6            # per step, transformed units
     substeps: int = 1
     sigma_points: str = "symmetric"          # symmetric (paper A.2) or merwe
+    redraw_sigma_points: bool = False        # paper (A.6): reuse the propagated points
     nis_window: int = 1000                   # steps of the NIS moving average
 
     def validate(self) -> "ObserverSettings":
@@ -272,6 +280,40 @@ def parse_known(text: str) -> tuple[str, ...]:
         else:
             raise ParameterError(f"known: {tok!r} is not one of k, {', '.join(PARAMETER_NAMES)}")
     return tuple(dict.fromkeys(out))
+
+
+INVARIANT_NAMES = ("alpha*k_1", "alpha*k_2", "alpha*k_3", "A*(1-alpha)/alpha",
+                   "beta*A^(n-1)", "gamma*A^(n-1)")
+
+
+def identifiable_combinations(p: dict, n: float) -> dict[str, float]:
+    """The six combinations of k_1..k_3, alpha, A, beta, gamma that data can determine.
+
+    With n and Dy known, z -> z / lam together with :func:`equivalent_parameters`
+    leaves every response unchanged, so only these invariants are identifiable:
+    the post-yield stiffnesses alpha k_i, the ratio of the hysteretic to the
+    linear initial stiffness A (1 - alpha) / alpha, and beta A^(n-1), gamma A^(n-1).
+    """
+    a, A = p["alpha"], p["A"]
+    return {"alpha*k_1": a * p["k_1"], "alpha*k_2": a * p["k_2"], "alpha*k_3": a * p["k_3"],
+            "A*(1-alpha)/alpha": A * (1 - a) / a,
+            "beta*A^(n-1)": p["beta"] * A ** (n - 1), "gamma*A^(n-1)": p["gamma"] * A ** (n - 1)}
+
+
+def equivalent_parameters(p: dict, n: float, lam: float) -> dict[str, float]:
+    """Another parameter set with exactly the same responses (z scaled by 1/lam).
+
+    Writing z = lam z', eq. 6b for z' has A' = A / lam, beta' = beta lam^(n-1),
+    gamma' = gamma lam^(n-1), and the story force keeps its form with
+    alpha' k_i' = alpha k_i and (1 - alpha') k_i' = (1 - alpha) k_i lam, i.e.
+    k_i' = k_i (alpha + (1 - alpha) lam), alpha' = alpha / (alpha + (1 - alpha) lam)
+    (the same for every story, so a shared alpha stays shared).
+    """
+    a = p["alpha"]
+    f = a + (1 - a) * lam
+    return {"k_1": p["k_1"] * f, "k_2": p["k_2"] * f, "k_3": p["k_3"] * f, "alpha": a / f,
+            "A": p["A"] / lam, "beta": p["beta"] * lam ** (n - 1),
+            "gamma": p["gamma"] * lam ** (n - 1)}
 
 
 def _logit(p):
@@ -457,6 +499,14 @@ class BoucWenUKF:
         except np.linalg.LinAlgError:
             self._repair_covariance()
             _ukf_predict(self.x, self.P, *args)
+        if self.settings.redraw_sigma_points:
+            # sigma points of (x-, P-), so that Q enters S and Pxy (a linear KF exactly)
+            try:
+                _draw_sigmas(self.x, self.P, pts.scale, pts.center, self.sigmas)
+            except np.linalg.LinAlgError:
+                self._repair_covariance()
+                _draw_sigmas(self.x, self.P, pts.scale, pts.center, self.sigmas)
+            _fill_param_rows(self.sigmas, *self._map, self._Pb)
 
     def update(self, acc: np.ndarray, a_g: float, U: float) -> None:
         """Eqs. A.6-A.8 with the measured accelerations (and z^e, modified observer)."""

@@ -45,6 +45,7 @@ class FmuSource:
 
 FMUS = {
     "plant": FmuSource("plant", "plant", "amd_plant"),
+    "estimator": FmuSource("estimator", "estimator", "amd_estimator"),
 }
 
 

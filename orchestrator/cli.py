@@ -56,6 +56,21 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_identify(args) -> int:
+    from .identification import print_table2, run_identification
+    scenario = _scenario(args)
+    if args.known is not None:
+        scenario.sets.setdefault("estimator", {})["known"] = args.known
+    observers = [s.strip() for s in args.observers.split(",") if s.strip()]
+    out = Path(args.out) if args.out else Path("results") / scenario.name / f"identify_{args.configuration}"
+    report = run_identification(scenario, observers, args.configuration, args.noise, out,
+                                Path(args.fmus), progress=not args.quiet,
+                                figures=not args.no_figures)
+    print_table2(report)
+    print(f"results written to {out}/ (identification.json, figures)")
+    return 0
+
+
 def cmd_info(args) -> int:
     from .scenario import modal_summary, parse_sets
     fmus = build.ensure_built(Path(args.fmus), ["plant"])
@@ -90,6 +105,23 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--fmus", default=str(build.DEFAULT_OUT), help="folder of the built FMUs")
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("identify", help="co-simulate plant and estimator FMUs: Table 2, Figs. 3-7")
+    _add_record_options(p)
+    p.add_argument("--configuration", default="tmd", help="plant configuration: tmd (default) or amd")
+    p.add_argument("--observers", default="modified,acceleration",
+                   help="comma list of modified (the paper's) and acceleration")
+    p.add_argument("--noise", type=float, default=0.05,
+                   help="sensor-noise RMS in m/s2, in the plant and assumed by the estimator")
+    p.add_argument("--known", default=None,
+                   help="parameters taken as known, e.g. A for the well-posed variant")
+    p.add_argument("--set", action="append", metavar="NAME=VALUE",
+                   help="plant.NAME=VALUE (default instance) or estimator.NAME=VALUE")
+    p.add_argument("--out", default=None)
+    p.add_argument("--fmus", default=str(build.DEFAULT_OUT))
+    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--no-figures", action="store_true")
+    p.set_defaults(func=cmd_identify)
 
     p = sub.add_parser("info", help="print natural frequencies and the damper parameters")
     p.add_argument("--set", action="append", metavar="NAME=VALUE")

@@ -29,7 +29,7 @@ import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE,
-                       fmi2Real, fmi2ValueReference, defaultCallbacks)
+                       fmi2Integer, fmi2Real, fmi2ValueReference, defaultCallbacks)
 
 _STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
 
@@ -154,22 +154,39 @@ class Component:
 
     # -- the per-step path ----------------------------------------------------
     def bind(self, inputs: list[str], outputs: list[str]) -> tuple[np.ndarray, np.ndarray]:
-        """Prepare the step-loop buffers; returns numpy views (inputs, outputs)."""
+        """Prepare the step-loop buffers; returns numpy views (inputs, outputs).
+
+        Inputs must be Real; outputs may be Real or Integer (stored as float).
+        """
         for n in inputs:
             if self.variable(n).type != "Real":
                 raise SystemStructureError(f"{self.name}.{n}: only Real inputs can be connected")
-        for n in outputs:
-            if self.variable(n).type != "Real":
-                raise SystemStructureError(f"{self.name}.{n}: only Real outputs can be recorded")
+        kinds = [self.variable(n).type for n in outputs]
+        for n, k in zip(outputs, kinds):
+            if k not in ("Real", "Integer"):
+                raise SystemStructureError(f"{self.name}.{n}: {k} outputs cannot be recorded")
+        reals = [n for n, k in zip(outputs, kinds) if k == "Real"]
+        ints = [n for n, k in zip(outputs, kinds) if k == "Integer"]
         self._in_vr = (fmi2ValueReference * len(inputs))(
             *[self.variable(n).valueReference for n in inputs])
         self._in_val = (fmi2Real * len(inputs))()
-        self._out_vr = (fmi2ValueReference * len(outputs))(
-            *[self.variable(n).valueReference for n in outputs])
-        self._out_val = (fmi2Real * len(outputs))()
-        self._n_in, self._n_out = len(inputs), len(outputs)
-        return (np.ctypeslib.as_array(self._in_val) if inputs else np.zeros(0),
-                np.ctypeslib.as_array(self._out_val) if outputs else np.zeros(0))
+        self._out_vr = (fmi2ValueReference * len(reals))(
+            *[self.variable(n).valueReference for n in reals])
+        self._out_val = (fmi2Real * len(reals))()
+        self._int_vr = (fmi2ValueReference * len(ints))(
+            *[self.variable(n).valueReference for n in ints])
+        self._int_val = (fmi2Integer * len(ints))()
+        self._n_in, self._n_out, self._n_int = len(inputs), len(reals), len(ints)
+        in_view = np.ctypeslib.as_array(self._in_val) if inputs else np.zeros(0)
+        if not ints:
+            self._merge = None
+            return in_view, (np.ctypeslib.as_array(self._out_val) if reals else np.zeros(0))
+        combined = np.zeros(len(outputs))
+        self._merge = (combined, np.array([i for i, k in enumerate(kinds) if k == "Real"]),
+                       np.array([i for i, k in enumerate(kinds) if k == "Integer"]),
+                       np.ctypeslib.as_array(self._out_val) if reals else np.zeros(0),
+                       np.ctypeslib.as_array(self._int_val))
+        return in_view, combined
 
     def set_inputs(self) -> None:
         if self._n_in:
@@ -180,6 +197,12 @@ class Component:
         if self._n_out:
             self._call("fmi2GetReal", self.slave.fmi2GetReal, self.slave.component,
                        self._out_vr, self._n_out, self._out_val)
+        if self._merge is not None:
+            self._call("fmi2GetInteger", self.slave.fmi2GetInteger, self.slave.component,
+                       self._int_vr, self._n_int, self._int_val)
+            combined, ri, ii, rv, iv = self._merge
+            combined[ri] = rv
+            combined[ii] = iv
 
     def do_step(self, t: float, h: float) -> None:
         self._time = t

@@ -144,6 +144,8 @@ class Master:
         times = np.arange(n_steps + 1) * step
         jacobi = self.scheme == "jacobi"
         prev = [o.copy() for o in out_bufs]
+        step_times = np.zeros((len(comps), n_steps))     # wall time of each doStep
+        clock = _time.perf_counter
         wall0 = _time.perf_counter()
         k = 0
         report_every = max(1, n_steps // 20)
@@ -161,7 +163,9 @@ class Master:
                         else:
                             buf[j] = prev[src][idx] if jacobi else out_bufs[src][idx]
                     c.set_inputs()
+                    t0 = clock()
                     c.do_step(t, step)
+                    step_times[ci, k] = clock() - t0
                     c.read_outputs()
                     data[c.name][k + 1] = out_bufs[ci]
                 if progress and (k + 1) % report_every == 0:
@@ -170,11 +174,13 @@ class Master:
             k = n_steps
         except FmiCallError as exc:
             partial = Results(times[:k + 1], {n: d[:k + 1] for n, d in data.items()},
-                              self.record, _time.perf_counter() - wall0, k)
+                              self.record, _time.perf_counter() - wall0, k,
+                              {"step_time_s": {c.name: step_times[i, :k] for i, c in enumerate(comps)}})
             raise MasterError(str(exc), partial) from exc
         finally:
             if progress:
                 print(file=sys.stderr)
             for c in comps:
                 c.terminate()
-        return Results(times, data, self.record, _time.perf_counter() - wall0, n_steps)
+        return Results(times, data, self.record, _time.perf_counter() - wall0, n_steps,
+                       {"step_time_s": {c.name: step_times[i] for i, c in enumerate(comps)}})

@@ -9,30 +9,13 @@ import numpy as np
 import pytest
 from scipy.signal import cont2discrete
 
+from linear_reference import mck
 from amdcosim_physics import (PlantModel, RESPONSE, natural_frequencies, paper_structure,
                               simulate)
 
 
 def linear_structure():
     return paper_structure().with_values(alpha=1.0)
-
-
-def mck(structure, damper=None):
-    """Mass, damping, stiffness of floors 1..3 (+ damper DOF, absolute-to-ground coordinates)."""
-    m, k, c = structure.m, structure.k, structure.c
-    n = 3 if damper is None else 4
-    M = np.zeros((n, n)); K = np.zeros((n, n)); C = np.zeros((n, n))
-    M[:3, :3] = np.diag(m)
-    springs = [(0, None, k[0], c[0]), (1, 0, k[1], c[1]), (2, 1, k[2], c[2])]
-    if damper is not None:
-        M[3, 3] = damper.m_a
-        springs.append((3, 2, damper.k_a, damper.c_a))
-    for i, j, kk, cc in springs:   # element between DOF i and DOF j (None: ground)
-        for A, val in ((K, kk), (C, cc)):
-            A[i, i] += val
-            if j is not None:
-                A[j, j] += val; A[i, j] -= val; A[j, i] -= val
-    return M, C, K
 
 
 def test_natural_frequencies_are_eigenvalues_of_MinvK():

@@ -13,22 +13,10 @@ from pathlib import Path
 from pythonfmu.default_experiment import DefaultExperiment
 
 from amd_plant_fmi import AmdSlave as Fmi2Slave
-from amd_plant_fmi import CALCULATED, INPUT, OUTPUT, PARAMETER, import_core
+from amd_plant_fmi import (CALCULATED, INPUT, OUTPUT, PARAMETER, declare_model_parameters,
+                           import_core, model_from_parameters)
 
 core = import_core(Path(__file__).parent, "amd_plant_physics")
-
-_STORY_PARAMETERS = (
-    # name, unit, description
-    ("m", "kg", "mass of floor {i} (Table 1: m_s = 345.6 t)"),
-    ("k", "N/m", "initial stiffness k_{i} of story {i} (Table 1)"),
-    ("c", "N.s/m", "viscous damping c_{i} of story {i} (Table 1)"),
-    ("Dy", "m", "Bouc-Wen yield displacement D_y{i} of story {i} (Table 1)"),
-    ("n", "1", "Bouc-Wen exponent n of story {i} (Table 1)"),
-    ("alpha", "1", "post- to pre-yield stiffness ratio alpha of story {i} (Table 2)"),
-    ("A", "1", "Bouc-Wen A of story {i} (Table 2)"),
-    ("beta", "1", "Bouc-Wen beta of story {i} (Table 2)"),
-    ("gamma", "1", "Bouc-Wen gamma of story {i} (Table 2)"),
-)
 
 #: response vector of the core -> (port name, unit, description)
 _RESPONSE_PORTS = {
@@ -91,23 +79,7 @@ class AmdPlant(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        nominal = core.paper_structure()
-        self.port("configuration", PARAMETER, str, start="tmd",
-                  description="damper configuration: none | locked | tmd | amd")
-        for name, unit, text in _STORY_PARAMETERS:
-            values = getattr(nominal, name)
-            for i in (1, 2, 3):
-                self.port(f"{name}_{i}", PARAMETER, unit=unit, start=float(values[i - 1]),
-                          description=text.format(i=i))
-        self.port("mu", PARAMETER, unit="1", start=core.PAPER_MU,
-                  description="damper mass ratio mu = m_a / (m_1 + m_2 + m_3) (eq. 4)")
-        self.port("damper_design", PARAMETER, str, start="eq4",
-                  description="eq4: k_a, c_a from the optimum TMD formulas; "
-                              "manual: from k_a_manual, c_a_manual")
-        self.port("k_a_manual", PARAMETER, unit="N/m", start=0.0,
-                  description="damper stiffness used when damper_design = manual")
-        self.port("c_a_manual", PARAMETER, unit="N.s/m", start=0.0,
-                  description="damper damping used when damper_design = manual")
+        declare_model_parameters(self, core, per_story_boucwen=True)
         self.port("substeps", PARAMETER, int, start=1,
                   description="RK4 sub-steps per communication step")
         self.port("noise_rms", PARAMETER, unit="m/s2", start=0.0,
@@ -142,17 +114,8 @@ class AmdPlant(Fmi2Slave):
             self.port(name, CALCULATED, unit=unit, start=0.0, description=text,
                       getter=(lambda n=name: self._derived[n]))
 
-    def _structure(self):
-        fields = {}
-        for name, _, _ in _STORY_PARAMETERS:
-            fields[name] = [float(getattr(self, f"{name}_{i}")) for i in (1, 2, 3)]
-        return core.StructureParameters(**fields)
-
     def initialize(self):
-        model = core.PlantModel.build(
-            structure=self._structure(), mu=float(self.mu),
-            configuration=self.configuration, damper_design=self.damper_design,
-            k_a=float(self.k_a_manual), c_a=float(self.c_a_manual))
+        model = model_from_parameters(self, core, per_story_boucwen=True)
         self._sim = core.PlantSimulator(model, substeps=int(self.substeps),
                                         noise_rms=float(self.noise_rms),
                                         noise_seed=int(self.noise_seed))

@@ -1,0 +1,171 @@
+"""Estimator FMU: the modified UKF (paper, Sec. 2 and Appendix A) or the
+acceleration-only UKF, over the frame's states and its unknown Bouc-Wen
+parameters.
+
+A thin wrapper over ``amd_estimator_physics.BoucWenUKF`` (the physics core's
+private copy in this FMU).
+
+Timing (``measurement_timing``):
+
+* ``end`` (default; a Gauss-Seidel master that steps the plant first): the
+  inputs set before ``doStep(t_k, h)`` are the a_g and U that act over
+  [t_k, t_k + h] and the accelerations measured at t_k + h. The filter
+  predicts over the step and updates; outputs are estimates at t_k + h.
+* ``start`` (a Jacobi master, or replaying a plant's fmpy output CSV): the
+  inputs are the accelerations measured at t_k and the a_g and U that acted
+  over [t_k - h, t_k]; the filter predicts over that step and updates, so
+  the outputs are estimates at t_k, one step behind the communication point.
+"""
+from pathlib import Path
+
+import numpy as np
+from pythonfmu.default_experiment import DefaultExperiment
+from pythonfmu.enums import Fmi2Status
+
+from amd_estimator_fmi import AmdSlave as Fmi2Slave
+from amd_estimator_fmi import (INPUT, OUTPUT, PARAMETER, declare_model_parameters,
+                               import_core, model_from_parameters)
+
+core = import_core(Path(__file__).parent, "amd_estimator_physics")
+
+_STATE_PORTS = (
+    [(f"est_displacement_{i}", "m", f"estimated x_{i}") for i in (1, 2, 3)]
+    + [("est_damper_stroke", "m", "estimated x_4 (damper relative to floor 3)")]
+    + [(f"est_velocity_{i}", "m/s", f"estimated dx_{i}/dt") for i in (1, 2, 3)]
+    + [("est_damper_velocity", "m/s", "estimated dx_4/dt")]
+    + [(f"est_hysteretic_state_{i}", "1", f"estimated z_{i}") for i in (1, 2, 3)]
+)
+_PARAMETER_UNITS = {"k_1": "N/m", "k_2": "N/m", "k_3": "N/m", "alpha": "1", "A": "1",
+                    "beta": "1", "gamma": "1"}
+_SETTINGS = (
+    # name, kind, unit, description
+    ("initial_factor", float, "1", "initial guess of each unknown parameter = factor x nominal "
+                                   "(paper: 0.6)"),
+    ("noise_rms", float, "m/s2", "assumed RMS of the acceleration noise: R = noise_rms^2"),
+    ("pseudo_observation_std", float, "1", "std of the eq. 18 pseudo-observation z^e (modified)"),
+    ("p0_displacement_std", float, "m", "initial std of the displacements"),
+    ("p0_velocity_std", float, "m/s", "initial std of the velocities"),
+    ("p0_hysteretic_std", float, "1", "initial std of z_1..z_3"),
+    ("p0_parameter_std", float, "1", "initial std of the transformed parameters (log, logit)"),
+    ("q_displacement_std", float, "m", "process-noise std of the displacements per step"),
+    ("q_velocity_std", float, "m/s", "process-noise std of the velocities per step"),
+    ("q_hysteretic_std", float, "1", "process-noise std of z_1..z_3 per step"),
+    ("q_parameter_std", float, "1", "random-walk std of the transformed parameters per step"),
+    ("substeps", int, None, "RK4 sub-steps of the process model per step"),
+    ("nis_window", int, None, "steps of the NIS moving average behind health flag 4"),
+)
+
+
+class AmdEstimator(Fmi2Slave):
+    """UKF state and parameter estimator of the Bouc-Wen frame with a mass damper."""
+
+    author = "amd-cosim developers"
+    description = ("Modified (eq. 18 pseudo-observation) or acceleration-only UKF estimating "
+                   "the states and k_1..k_3, alpha, A, beta, gamma of the Bouc-Wen frame")
+    license = "MIT"
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=100.0, step_size=0.001)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        declare_model_parameters(self, core, per_story_boucwen=False, role=" (estimator model)")
+        defaults = core.ObserverSettings()
+        self.port("observer", PARAMETER, str, start=defaults.observer,
+                  description="modified (accelerations + eq. 18 z^e, the paper's) | "
+                              "acceleration (accelerations only)")
+        self.port("known", PARAMETER, str, start="",
+                  description="comma list of parameters taken as known at their nominal "
+                              "value: k (or k_1, k_2, k_3), alpha, A, beta, gamma")
+        self.port("use_damper_acceleration", PARAMETER, bool, start=False,
+                  description="also observe the damper mass's absolute acceleration")
+        self.port("measurement_timing", PARAMETER, str, start="end",
+                  description="end: accelerations measured at the end of the step (plant "
+                              "stepped first); start: at its start (Jacobi, CSV replay)")
+        self.port("sigma_points", PARAMETER, str, start=defaults.sigma_points,
+                  description="symmetric (the paper's eq. A.2, 2n points) | merwe (2n+1)")
+        self.port("redraw_sigma_points", PARAMETER, bool, start=defaults.redraw_sigma_points,
+                  description="redraw sigma points from (x-, P-) before the update (the "
+                              "paper, A.6, reuses the propagated ones)")
+        for name, kind, unit, text in _SETTINGS:
+            self.port(name, PARAMETER, kind, unit=unit, start=getattr(defaults, name),
+                      description=text)
+        for i in (1, 2, 3):
+            self.port(f"measured_acceleration_{i}", INPUT, unit="m/s2", start=0.0,
+                      description=f"measured absolute acceleration of floor {i}")
+        self.port("measured_damper_acceleration", INPUT, unit="m/s2", start=0.0,
+                  description="measured absolute acceleration of the damper mass "
+                              "(used if use_damper_acceleration)")
+        self.port("a_g", INPUT, unit="m/s2", start=0.0, description="ground acceleration a_g")
+        self.port("U", INPUT, unit="N", start=0.0, description="actuator force U")
+
+        names = list(_STATE_PORTS)
+        for p in core.PARAMETER_NAMES:
+            names.append((f"est_{p}", _PARAMETER_UNITS[p], f"estimated {p}"))
+        for name, unit, text in list(names):
+            names.append((name.replace("est_", "std_", 1), unit,
+                          f"standard deviation of the {text}"))
+        names += [(f"pseudo_observation_{i}", "1",
+                   f"z_{i}^e from force equilibrium, eq. 18 (modified observer; else 0)")
+                  for i in (1, 2, 3)]
+        names.append(("nis", "1", "normalised innovation squared of the last update"))
+        self._out = np.zeros(len(names))     # layout: 11 states, 7 parameters, their stds, z^e, nis
+        for j, (name, unit, text) in enumerate(names):
+            self.port(name, OUTPUT, unit=unit, start=0.0, description=text,
+                      getter=(lambda j=j: self._out[j]), depends_on=())
+        self.health = 0
+        self.port("health", OUTPUT, int, start=0, depends_on=(),
+                  description="0 healthy; bit flags 1 covariance repaired, 2 estimate out of "
+                              "physical bounds, 4 innovation persistently inconsistent, "
+                              "8 measurement refused (prediction only)")
+        self._ukf = None
+        self._first = True
+        self._acc = np.zeros(4)
+
+    def initialize(self):
+        model = model_from_parameters(self, core, per_story_boucwen=False)
+        kw = {name: (int(getattr(self, name)) if kind is int else float(getattr(self, name)))
+              for name, kind, _, _ in _SETTINGS}
+        settings = core.ObserverSettings(
+            observer=str(self.observer), known=core.parse_known(self.known),
+            use_damper_acceleration=bool(self.use_damper_acceleration),
+            sigma_points=str(self.sigma_points),
+            redraw_sigma_points=bool(self.redraw_sigma_points), **kw)
+        if self.measurement_timing not in ("end", "start"):
+            raise core.ParameterError(
+                f"measurement_timing: {self.measurement_timing!r} is not end or start")
+        self._ukf = core.BoucWenUKF(model, settings)
+        self._first = True
+        self._refresh()
+
+    def _refresh(self):
+        u, out = self._ukf, self._out
+        out[0:11] = u.x[:11]
+        p = u.parameters()
+        sd = u.parameter_std()
+        names = core.PARAMETER_NAMES
+        for j, name in enumerate(names):
+            out[11 + j] = p[name]
+        out[18:29] = u.state_std()
+        for j, name in enumerate(names):
+            out[29 + j] = sd[name]
+        if u.z_pseudo is not None and u.n_z:
+            out[36:39] = np.nan_to_num(u.z_pseudo)
+        else:
+            out[36:39] = 0.0
+        out[39] = u.nis
+        self.health = int(u.health)
+
+    def step(self, current_time, step_size):
+        acc = self._acc
+        acc[0] = self.measured_acceleration_1
+        acc[1] = self.measured_acceleration_2
+        acc[2] = self.measured_acceleration_3
+        acc[3] = self.measured_damper_acceleration
+        a_g, U = float(self.a_g), float(self.U)
+        if not (self.measurement_timing == "start" and self._first):
+            # (start timing, t_0: the structure is at rest and known; nothing to do yet)
+            self._ukf.step(acc, a_g, U, step_size)
+            if self._ukf.health & core.HEALTH_MEASUREMENT_REFUSED:
+                self.log(f"{self.instance_name}: t={current_time:.6g} s: non-finite measurement "
+                         "or input refused, prediction only", Fmi2Status.warning)
+        self._first = False
+        self._refresh()
