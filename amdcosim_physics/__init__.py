@@ -23,4 +23,7 @@ from .estimation import (HEALTH_COVARIANCE_REPAIRED, HEALTH_INNOVATION_INCONSIST
                          equivalent_parameters, identifiable_combinations, MerweScaledSigmaPoints,
                          ObserverSettings, SymmetricSigmaPoints, parse_known)
 
+from .control import (GAIN_SETS, MRSMC, SAT_FORCE, SAT_STROKE, GainSet, UnstableGainsError,
+                      control_authority, effective_top_mass, zero_dynamics_eigenvalues)
+
 __all__ = [n for n in dir() if not n.startswith("_")]

@@ -61,7 +61,8 @@ def _fill_param_rows(S, kind, scol, tstart, tcount, nom, Pb):
     """Natural-unit parameter rows Pb (N, 30) for transformed sigma points S (N, n)."""
     for r in range(S.shape[0]):
         for j in range(kind.shape[0]):
-            v = S[r, scol[j]]
+            # sigma points may reach far beyond the mean: keep every one physical
+            v = min(max(S[r, scol[j]], -_PHI_LIMIT), _PHI_LIMIT)
             if kind[j] == _KIND_LOGIT:
                 val = 1.0 / (1.0 + math.exp(-v))
             else:
@@ -249,6 +250,8 @@ class ObserverSettings:
             if name not in PARAMETER_NAMES:
                 raise ParameterError(
                     f"known: {name!r} is not one of {', '.join(PARAMETER_NAMES)}")
+        if int(self.nis_window) != self.nis_window or self.nis_window < 1:
+            raise ParameterError(f"nis_window = {self.nis_window!r}: must be a whole number >= 1")
         for name in ("initial_factor", "noise_rms", "pseudo_observation_std"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -391,6 +394,9 @@ class BoucWenUKF:
         self._no_energy = np.zeros((1, 4))
         self._h = 1.0 / s.substeps
         self._p_post = self.base.copy()
+        self._x_saved = np.empty(n)
+        self._P_saved = np.empty((n, n))
+        self._prediction_failed = False
         # how each unknown maps onto the core's parameter vector
         kinds, scols, tstarts, tcounts, noms = [], [], [], [], []
         for name in self.unknown:
@@ -489,7 +495,13 @@ class BoucWenUKF:
         return np.column_stack(cols)
 
     def predict(self, a_g: float, U: float, dt: float) -> None:
-        """Eqs. A.2, A.4, A.5: sigma points through fx, predicted mean and covariance."""
+        """Eqs. A.2, A.4, A.5: sigma points through fx, predicted mean and covariance.
+
+        If the prediction is not finite (a sigma point's parameters made the
+        structure's RK4 unstable), the estimate before the step is kept and
+        health bit 2 is set."""
+        np.copyto(self._x_saved, self.x)
+        np.copyto(self._P_saved, self.P)
         pts = self.points
         args = (self.Q, self.sigmas, pts.Wm, pts.Wc, pts.scale, pts.center, *self._map,
                 self._Pb, self._X, float(a_g), float(U), self.config, dt * self._h,
@@ -499,6 +511,13 @@ class BoucWenUKF:
         except np.linalg.LinAlgError:
             self._repair_covariance()
             _ukf_predict(self.x, self.P, *args)
+        if not (math.isfinite(float(self.x.sum())) and math.isfinite(float(self.P.sum()))):
+            np.copyto(self.x, self._x_saved)
+            np.copyto(self.P, self._P_saved)
+            self.health |= HEALTH_OUT_OF_BOUNDS
+            self._prediction_failed = True
+            return
+        self._prediction_failed = False
         if self.settings.redraw_sigma_points:
             # sigma points of (x-, P-), so that Q enters S and Pxy (a linear KF exactly)
             try:
@@ -528,6 +547,7 @@ class BoucWenUKF:
         except np.linalg.LinAlgError:
             # innovation covariance not positive definite: keep the prediction
             self.health |= HEALTH_COVARIANCE_REPAIRED
+            self._keep_physical()
             return
         self.innovation[:] = 0.0
         self.innovation[:m] = self._nu[:m]
@@ -559,22 +579,36 @@ class BoucWenUKF:
         if max(abs(x[8]), abs(x[9]), abs(x[10])) > 1.5 * bound:
             self.health |= HEALTH_OUT_OF_BOUNDS
 
+    def correct(self, acc: np.ndarray, a_g: float, U: float) -> None:
+        """The measurement update with the accelerations ``acc`` (floors 1..3, damper)
+        measured at the current time, ``a_g`` and ``U`` the inputs held over the step
+        that ended there. A non-finite measurement or input is refused: no update,
+        health bit 8."""
+        acc = np.asarray(acc, dtype=float)
+        if self._prediction_failed:
+            self.z_pseudo = None
+        elif (math.isfinite(a_g) and math.isfinite(U)
+              and math.isfinite(float(acc[: self.n_acc].sum()))):
+            self.update(acc, a_g, U)
+        else:
+            self.health |= HEALTH_MEASUREMENT_REFUSED
+            self.z_pseudo = None     # the pseudo-observation needs this step's accelerations
+
+    def propagate(self, a_g: float, U: float, dt: float) -> None:
+        """:meth:`predict` with non-finite inputs replaced by the last finite ones."""
+        if math.isfinite(a_g) and math.isfinite(U):
+            self._last_inputs = (a_g, U)
+        else:
+            a_g, U = self._last_inputs
+            self.health |= HEALTH_MEASUREMENT_REFUSED
+        self.predict(a_g, U, dt)
+
     def step(self, acc: np.ndarray, a_g: float, U: float, dt: float) -> int:
         """Predict over [t_k, t_k + dt] with a_g, U held, then update with the
         accelerations measured at t_k + dt. A non-finite measurement is refused:
         prediction only, health flag 8. Returns the health flag of this step."""
         self.health = HEALTH_OK
-        inputs_ok = math.isfinite(a_g) and math.isfinite(U)
-        if inputs_ok:
-            self._last_inputs = (a_g, U)
-        else:
-            a_g, U = self._last_inputs
-        self.predict(a_g, U, dt)
-        acc = np.asarray(acc, dtype=float)
-        if inputs_ok and math.isfinite(float(acc[: self.n_acc].sum())):
-            self.update(acc, a_g, U)
-        else:
-            self.health |= HEALTH_MEASUREMENT_REFUSED
-            self.z_pseudo = None     # the pseudo-observation needs this step's accelerations
+        self.propagate(a_g, U, dt)
+        self.correct(acc, a_g, U)
         self.steps += 1
         return self.health

@@ -46,7 +46,12 @@ def _response_row(x, energy, a_g, U, p, config, noise, xdot, out):
     # absolute accelerations: floor j ddx_j + a_g; damper mass ddx_3 + ddx_4 + a_g
     for j in range(3):
         out[8 + j] = xdot[4 + j] + a_g
-    out[11] = xdot[6] + xdot[7] + a_g if config >= 2 else 0.0
+    if config >= 2:
+        out[11] = xdot[6] + xdot[7] + a_g
+    elif config == 1:          # locked: the damper mass moves with floor 3
+        out[11] = xdot[6] + a_g
+    else:                      # none: there is no damper mass
+        out[11] = 0.0
     for j in range(4):
         out[12 + j] = out[8 + j] + noise[j]
     kinetic = 0.0
@@ -125,7 +130,7 @@ class PlantSimulator:
         self.a_g, self.U = float(a_g), float(U)
         self._integrator.step(self.x, self.a_g, self.U, self.p, dt, self.energy)
         self.steps_taken += 1
-        if not np.all(np.isfinite(self.x)):
+        if not math.isfinite(float(self.x.sum())):
             raise FloatingPointError(
                 f"the plant state became non-finite at step {self.steps_taken}")
         self._update_response()

@@ -46,6 +46,7 @@ class FmuSource:
 FMUS = {
     "plant": FmuSource("plant", "plant", "amd_plant"),
     "estimator": FmuSource("estimator", "estimator", "amd_estimator"),
+    "controller": FmuSource("controller", "controller", "amd_controller"),
 }
 
 

@@ -32,8 +32,11 @@ def _scenario(args):
     from .scenario import Scenario, parse_sets
     record = load_record(args.record, dt=args.record_dt, units=args.record_units,
                          layout=args.record_layout)
+    extra = {k: getattr(args, k) for k in ("gains", "observer") if getattr(args, k, None)}
+    if getattr(args, "noise", None) is not None:
+        extra["noise_rms"] = args.noise
     return Scenario(record=record, pga=args.pga, duration=args.duration, step=args.step,
-                    sets=parse_sets(getattr(args, "set", None)))
+                    sets=parse_sets(getattr(args, "set", None)), **extra)
 
 
 def cmd_build(args) -> int:
@@ -50,9 +53,11 @@ def cmd_run(args) -> int:
     print(f"scenario {scenario.name}: {scenario.record.name} ({scenario.record.source}) "
           f"scaled to {scenario.pga:g} m/s2, {scenario.duration:g} s at {1 / scenario.step:g} Hz",
           file=sys.stderr)
-    metrics = run_scenario(scenario, strategies, out, Path(args.fmus), progress=not args.quiet)
+    metrics = run_scenario(scenario, strategies, out, Path(args.fmus), progress=not args.quiet,
+                           figures=not args.no_figures)
     print_summary(metrics)
-    print(f"results written to {out}/ ({', '.join(s + '.csv' for s in strategies)}, metrics.json)")
+    print(f"results written to {out}/ ({', '.join(s + '.csv' for s in strategies)}, "
+          "metrics.json, report.md, figures)")
     return 0
 
 
@@ -72,10 +77,10 @@ def cmd_identify(args) -> int:
 
 
 def cmd_info(args) -> int:
-    from .scenario import modal_summary, parse_sets
+    from .scenario import plant_summary, parse_sets
     fmus = build.ensure_built(Path(args.fmus), ["plant"])
-    m = modal_summary(fmus["plant"], parse_sets(args.set).get("plant", {}))
-    print(json.dumps(m, indent=2))
+    m = plant_summary(fmus["plant"], parse_sets(args.set).get("plant", {}))
+    print(json.dumps({k: m[k] for k in ("omega_rad_s", "frequency_hz", "amd")}, indent=2))
     return 0
 
 
@@ -98,12 +103,23 @@ def make_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="run the paper scenario through the FMUs")
     _add_record_options(p)
-    p.add_argument("--strategies", default="none,tmd", help="comma list of none, tmd")
+    p.add_argument("--strategies", default="none,tmd,amd",
+                   help="comma list of none, tmd, amd (MRSMC with the UKF), amd-oracle "
+                        "(MRSMC fed the true states and parameters)")
+    p.add_argument("--gains", default="default", choices=["default", "paper"],
+                   help="MRSMC gain set: default (stable, b < 0) or paper (as printed: "
+                        "refused, then run with allow_unstable to show the divergence)")
+    p.add_argument("--observer", default="modified", choices=["modified", "acceleration"],
+                   help="estimator in the amd loop (default: the paper's modified UKF)")
+    p.add_argument("--noise", type=float, default=0.05,
+                   help="sensor-noise RMS in m/s2 (plant, and assumed by the estimator)")
     p.add_argument("--set", action="append", metavar="NAME=VALUE",
-                   help="FMU parameter, e.g. k_1=9e7 or plant.alpha_1=0.4 (repeatable)")
+                   help="FMU parameter, e.g. k_1=9e7, plant.alpha_1=0.4, controller.C_c=3, "
+                        "estimator.known=A (repeatable; default instance: plant)")
     p.add_argument("--out", default=None, help="output folder (default results/<scenario>)")
     p.add_argument("--fmus", default=str(build.DEFAULT_OUT), help="folder of the built FMUs")
     p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.add_argument("--no-figures", action="store_true")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("identify", help="co-simulate plant and estimator FMUs: Table 2, Figs. 3-7")
@@ -139,7 +155,7 @@ def main(argv=None) -> int:
     args = make_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError, FmiCallError, MasterError, RuntimeError) as exc:
+    except (ValueError, OSError, FmiCallError, MasterError, RuntimeError) as exc:
         print(f"amd-cosim: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

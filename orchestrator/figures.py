@@ -118,3 +118,68 @@ def identification_figures(runs: dict, out: Path) -> list[Path]:
     plt.close(fig)
     paths.append(path)
     return paths
+
+
+_STYLE = {"none": dict(color="0.55", lw=0.9), "tmd": dict(color="tab:blue", lw=0.9),
+          "amd": dict(color="tab:red", lw=0.9), "amd-oracle": dict(color="tab:green", lw=0.8)}
+
+
+def control_figures(results: dict, out: Path) -> list[Path]:
+    """Figs. 8-12: story displacements and drifts per strategy, damper strokes,
+    actuator force and sliding surface."""
+    plt = _plt()
+    paths = []
+
+    def save(fig, name):
+        fig.tight_layout()
+        p = out / name
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        paths.append(p)
+
+    for fname, title, names in (
+            ("fig8_story_displacements.png", "Fig. 8: story displacements",
+             [f"displacement_{i}" for i in (1, 2, 3)]),
+            ("fig9_interstory_drifts.png", "Fig. 9: interstory drifts",
+             [f"interstory_drift_{i}" for i in (1, 2, 3)])):
+        fig, axes = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True)
+        for ax, v in zip(axes, names):
+            for strategy, res in results.items():
+                s = _thin(len(res.time))
+                ax.plot(res.time[s], res[f"plant.{v}"][s], label=strategy,
+                        **_STYLE.get(strategy, {}))
+            ax.set_ylabel(f"{v} (m)")
+        axes[0].legend(fontsize=8, ncol=4)
+        axes[-1].set_xlabel("time (s)")
+        fig.suptitle(title)
+        save(fig, fname)
+
+    damped = {k: r for k, r in results.items() if k in ("tmd", "amd", "amd-oracle")}
+    if damped:
+        fig, ax = plt.subplots(figsize=(10, 3.5))
+        for strategy, res in damped.items():
+            s = _thin(len(res.time))
+            ax.plot(res.time[s], res["plant.damper_stroke"][s], label=strategy,
+                    **_STYLE.get(strategy, {}))
+        ax.set_ylabel("damper stroke x_4 (m)")
+        ax.set_xlabel("time (s)")
+        ax.legend(fontsize=8)
+        ax.set_title("Fig. 10: responses of the AMD and TMD")
+        save(fig, "fig10_damper_stroke.png")
+    active = {k: r for k, r in results.items() if "controller" in r.data}
+    for fname, title, var, unit, scale in (
+            ("fig11_actuator_force.png", "Fig. 11: applied active force", "U", "kN", 1e-3),
+            ("fig12_sliding_surface.png", "Fig. 12: sliding surface", "sliding_surface", "m/s", 1.0)):
+        if not active:
+            break
+        fig, ax = plt.subplots(figsize=(10, 3.5))
+        for strategy, res in active.items():
+            s = _thin(len(res.time))
+            ax.plot(res.time[s], res[f"controller.{var}"][s] * scale, label=strategy,
+                    **_STYLE.get(strategy, {}))
+        ax.set_ylabel(f"{var} ({unit})")
+        ax.set_xlabel("time (s)")
+        ax.legend(fontsize=8)
+        ax.set_title(title)
+        save(fig, fname)
+    return paths

@@ -21,7 +21,9 @@ in 12 runs without freeing, 4 in 10 with fmpy's ``freeInstance``.
 """
 from __future__ import annotations
 
+import atexit
 import ctypes
+import shutil
 from collections import deque
 from pathlib import Path
 
@@ -32,6 +34,16 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE,
                        fmi2Integer, fmi2Real, fmi2ValueReference, defaultCallbacks)
 
 _STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
+
+
+_EXTRACTED: list[str] = []
+
+
+@atexit.register
+def _remove_extracted() -> None:
+    """Remove the FMUs' temporary folders at exit (safe with the libraries still mapped)."""
+    for d in _EXTRACTED:
+        shutil.rmtree(d, ignore_errors=True)
 
 
 class FmiCallError(RuntimeError):
@@ -65,6 +77,7 @@ class Component:
         self.log: deque[str] = deque(maxlen=200)
         self._echo = echo_log
         self._unzip = extract(str(self.path))
+        _EXTRACTED.append(self._unzip)
         self._time: float | None = None
         self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self._unzip,
                                modelIdentifier=self.md.coSimulation.modelIdentifier,

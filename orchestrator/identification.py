@@ -13,7 +13,8 @@ from amdcosim_physics import INVARIANT_NAMES, PARAMETER_NAMES, identifiable_comb
 from . import build
 from .fmi_host import Component, SystemStructureError
 from .master import Master, MasterError, Results
-from .scenario import PLANT_RECORD, Scenario
+from .scenario import Scenario
+from .system import ESTIMATOR_RECORD, MEASUREMENTS, PLANT_RECORD, STATE_NAMES  # noqa: F401
 
 #: Table 2 of the paper: actual, initial, (value, error %) augmented observation
 #: (the modified UKF), (value, error %) acceleration only
@@ -27,15 +28,7 @@ PAPER_TABLE2 = {
     "gamma": (0.5, 0.3, (0.5187, 3.73), (0.3893, 22.13)),
 }
 
-STATE_NAMES = ([f"displacement_{i}" for i in (1, 2, 3)] + ["damper_stroke"]
-               + [f"velocity_{i}" for i in (1, 2, 3)] + ["damper_velocity"]
-               + [f"hysteretic_state_{i}" for i in (1, 2, 3)])
-ESTIMATOR_RECORD = ([f"est_{n}" for n in STATE_NAMES] + [f"est_{p}" for p in PARAMETER_NAMES]
-                    + [f"std_{p}" for p in PARAMETER_NAMES]
-                    + [f"pseudo_observation_{i}" for i in (1, 2, 3)] + ["nis", "health"])
-CONNECTIONS = ([(f"plant.measured_acceleration_{i}", f"estimator.measured_acceleration_{i}")
-                for i in (1, 2, 3)]
-               + [("plant.measured_damper_acceleration", "estimator.measured_damper_acceleration")])
+CONNECTIONS = MEASUREMENTS
 
 
 def run_observer(fmus: dict, scenario: Scenario, observer: str, configuration: str,
@@ -117,11 +110,14 @@ def summarize(res: Results, observer: str) -> dict:
 def run_identification(scenario: Scenario, observers: list[str], configuration: str,
                        noise_rms: float, out_dir: Path, fmu_dir: Path = build.DEFAULT_OUT,
                        progress: bool = True, figures: bool = True) -> dict:
+    if not observers:
+        raise SystemStructureError("--observers: name at least one of modified, acceleration")
     for o in observers:
         if o not in ("modified", "acceleration"):
             raise SystemStructureError(f"--observers: unknown observer {o!r} (modified, acceleration)")
     if configuration not in ("tmd", "amd", "none", "locked"):
-        raise SystemStructureError(f"--configuration {configuration!r}: expected tmd or amd")
+        raise SystemStructureError(
+            f"--configuration {configuration!r}: expected tmd, amd, none or locked")
     if not (math.isfinite(noise_rms) and noise_rms > 0):
         raise SystemStructureError(f"--noise {noise_rms!r}: must be a positive RMS in m/s2")
     fmus = build.ensure_built(fmu_dir, ["plant", "estimator"])
@@ -161,6 +157,9 @@ def run_identification(scenario: Scenario, observers: list[str], configuration: 
 def print_table2(report: dict, file=sys.stdout) -> None:
     obs = [o for o in ("modified", "acceleration") if o in report["observers"]
            and "failed" not in report["observers"][o]]
+    if not obs:
+        print("no observer completed its run", file=file)
+        return
     sc = report["scenario"]
     print(f"Table 2: {sc['record']} at {sc['pga_m_s2']:g} m/s2, {sc['duration_s']:g} s, "
           f"{sc['configuration']}, sensor noise {sc['noise_rms_m_s2']:g} m/s2 RMS", file=file)
@@ -191,7 +190,7 @@ def print_table2(report: dict, file=sys.stdout) -> None:
     for o in obs:
         r = report["observers"][o]
         t = r["ukf_step_us"]
-        print(f"{o}: state RMS error x_1..x_3 "
+        print(f"{o}: state RMS error x_1..x_4 "
               + ", ".join(f"{1e3 * v:.3f}" for v in r["state_rms_error"]["displacement_m"])
               + " mm; z_1..z_3 " + ", ".join(f"{v:.3f}" for v in r["state_rms_error"]["hysteretic_state"])
               + f"; UKF step median {t['median']:.1f} us, p99 {t['p99']:.1f} us; "

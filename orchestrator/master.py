@@ -111,7 +111,10 @@ class Master:
         self.external = {k: v[1] for k, v in sources.items() if v[0] == "ext"}
 
     def run(self, start_values: dict[str, dict], step: float, n_steps: int,
-            progress: bool = False, label: str = "") -> Results:
+            progress: bool = False, label: str = "", monitor=None, monitor_every: int = 100) -> Results:
+        """Initialise and step every component; ``monitor(k, data)`` may return a reason
+        to stop early (checked every ``monitor_every`` steps): the results are then cut
+        at that step and the reason is in ``extra["stopped"]``."""
         comps = self.components
         for c in comps:
             c.set_start_values(start_values.get(c.name, {}))
@@ -148,6 +151,7 @@ class Master:
         clock = _time.perf_counter
         wall0 = _time.perf_counter()
         k = 0
+        stopped = None
         report_every = max(1, n_steps // 20)
         try:
             for k in range(n_steps):
@@ -168,10 +172,16 @@ class Master:
                     step_times[ci, k] = clock() - t0
                     c.read_outputs()
                     data[c.name][k + 1] = out_bufs[ci]
+                if monitor is not None and (k + 1) % monitor_every == 0:
+                    reason = monitor(k + 1, data)
+                    if reason:
+                        stopped = (k + 1, reason)
+                        break
                 if progress and (k + 1) % report_every == 0:
                     print(f"\r  {label} {100 * (k + 1) / n_steps:5.1f} %  t = {(k + 1) * step:7.2f} s",
                           end="", file=sys.stderr, flush=True)
-            k = n_steps
+            else:
+                k = n_steps
         except FmiCallError as exc:
             partial = Results(times[:k + 1], {n: d[:k + 1] for n, d in data.items()},
                               self.record, _time.perf_counter() - wall0, k,
@@ -182,5 +192,9 @@ class Master:
                 print(file=sys.stderr)
             for c in comps:
                 c.terminate()
-        return Results(times, data, self.record, _time.perf_counter() - wall0, n_steps,
-                       {"step_time_s": {c.name: step_times[i] for i, c in enumerate(comps)}})
+        done = n_steps if stopped is None else stopped[0]
+        extra = {"step_time_s": {c.name: step_times[i, :done] for i, c in enumerate(comps)}}
+        if stopped is not None:
+            extra["stopped"] = {"step": stopped[0], "time_s": stopped[0] * step, "reason": stopped[1]}
+        return Results(times[:done + 1], {n: d[:done + 1] for n, d in data.items()}, self.record,
+                       _time.perf_counter() - wall0, done, extra)

@@ -1,4 +1,4 @@
-"""The paper scenario: strategies run through the FMUs, metrics and result files."""
+"""The paper scenario: strategies co-simulated through the FMUs, metrics, Table 3, files."""
 from __future__ import annotations
 
 import json
@@ -9,24 +9,23 @@ from pathlib import Path
 
 import numpy as np
 
+from amdcosim_physics import GAIN_SETS, MRSMC, PlantModel, UnstableGainsError, paper_structure
+
 from . import build
-from .fmi_host import Component, FmiCallError, SystemStructureError
+from .fmi_host import Component, SystemStructureError
 from .master import Master, MasterError, Results
 from .records import GroundMotion
+from .system import (CONTROLLER_RECORD, ESTIMATOR_RECORD, PLANT_RECORD,  # noqa: F401 (re-export)
+                     STRATEGY_CONFIGURATION, signals, system_for)
 
-#: strategy -> plant configuration
-STRATEGIES = {"none": "none", "tmd": "tmd"}
-
-PLANT_RECORD = (
-    [f"displacement_{i}" for i in (1, 2, 3)] + ["damper_stroke"]
-    + [f"velocity_{i}" for i in (1, 2, 3)] + ["damper_velocity"]
-    + [f"abs_acceleration_{i}" for i in (1, 2, 3)] + ["damper_abs_acceleration"]
-    + [f"interstory_drift_{i}" for i in (1, 2, 3)]
-    + [f"hysteretic_state_{i}" for i in (1, 2, 3)]
-    + [f"story_force_{i}" for i in (1, 2, 3)]
-    + ["energy_input", "energy_actuator", "energy_kinetic", "energy_elastic",
-       "energy_viscous", "energy_hysteretic"]
-)
+STRATEGIES = STRATEGY_CONFIGURATION
+#: Table 3 of the paper: story -> (peak AMD/TMD, peak AMD/none, L2 AMD/TMD, L2 AMD/none);
+#: story 1's fourth value is not legible in the print (the row has three numbers)
+PAPER_TABLE3 = {1: (0.7805, 0.6878, 0.7507, None), 2: (0.6167, 0.5013, 0.5371, 0.4436),
+                3: (1.0267, 0.8328, 0.8495, 0.7038)}
+#: an interstory drift beyond this (m) stops a run as diverged (about 50 yield drifts)
+DIVERGENCE_DRIFT = 1.0
+G = 9.80665
 
 
 @dataclass
@@ -36,6 +35,9 @@ class Scenario:
     duration: float = 100.0
     step: float = 0.001
     sets: dict[str, dict[str, str]] = field(default_factory=dict)
+    gains: str = "default"
+    observer: str = "modified"
+    noise_rms: float = 0.05
 
     @property
     def name(self) -> str:
@@ -72,10 +74,27 @@ def drift_metrics(drift: np.ndarray) -> dict:
     }
 
 
+def _cols(res: Results, names):
+    return res.data["plant"][:, [res.names["plant"].index(n) for n in names]]
+
+
+def growth_rate(t: np.ndarray, x: np.ndarray) -> float | None:
+    """Exponential growth rate (1/s) of |x| over its last three decades before the end."""
+    a = np.abs(x)
+    peak = np.maximum.accumulate(a)
+    top = peak[-1]
+    if not (top > 0 and np.isfinite(top)):
+        return None
+    sel = (peak > top * 1e-3) & (peak < top * 0.5)
+    if np.count_nonzero(sel) < 20:
+        return None
+    return float(np.polyfit(t[sel], np.log(peak[sel]), 1)[0])
+
+
 def strategy_metrics(res: Results, strategy: str, step: float) -> dict:
-    drift = res.data["plant"][:, [res.names["plant"].index(f"interstory_drift_{i}") for i in (1, 2, 3)]]
+    drift = _cols(res, [f"interstory_drift_{i}" for i in (1, 2, 3)])
     m = drift_metrics(drift)
-    acc = res.data["plant"][:, [res.names["plant"].index(f"abs_acceleration_{i}") for i in (1, 2, 3)]]
+    acc = _cols(res, [f"abs_acceleration_{i}" for i in (1, 2, 3)])
     m["peak_abs_acc_m_s2"] = [float(v) for v in np.max(np.abs(acc), axis=0)]
     if STRATEGIES.get(strategy) in ("tmd", "amd"):
         m["peak_stroke_m"] = float(np.max(np.abs(res["plant.damper_stroke"])))
@@ -86,74 +105,261 @@ def strategy_metrics(res: Results, strategy: str, step: float) -> dict:
     m["energy_J"] = e
     m["energy_balance_error"] = float((supplied - stored) / max(abs(supplied), 1e-300))
     m["wall_s"] = float(res.wall_s)
-    m["timing"] = {"wall_s": float(res.wall_s),
-                   "real_time_factor": float(res.steps_done * step / max(res.wall_s, 1e-12))}
+    simulated = res.steps_done * step
+    m["timing"] = {"wall_s": float(res.wall_s), "simulated_s": simulated,
+                   "real_time_factor": float(simulated / max(res.wall_s, 1e-12)),
+                   "per_fmu_step_us": {k: {"median": float(np.median(v) * 1e6) if len(v) else None,
+                                           "mean": float(np.mean(v) * 1e6) if len(v) else None}
+                                       for k, v in res.extra["step_time_s"].items()}}
     m["steps"] = int(res.steps_done)
+    if "controller" in res.data:
+        U = res["controller.U"]
+        m["peak_force_N"] = float(np.max(np.abs(U)))
+        m["saturated_fraction"] = float(np.mean(res["controller.saturation"] > 0))
+        m["peak_sliding_surface_m_s"] = float(np.max(np.abs(res["controller.sliding_surface"])))
+        stopped = res.extra.get("stopped")
+        m["diverged"] = stopped is not None
+        m["diverged_at_s"] = None if stopped is None else round(stopped["time_s"], 9)
+        if stopped is not None:
+            m["divergence"] = stopped["reason"]
+            m["growth_rate_measured_1_s"] = growth_rate(res.time, res["plant.damper_stroke"])
     return m
 
 
-def run_plant_strategy(fmu: Path, scenario: Scenario, strategy: str, a_g: np.ndarray,
-                       progress: bool = True) -> Results:
-    """One strategy through the plant FMU alone (no controller yet)."""
-    if strategy not in STRATEGIES:
-        raise SystemStructureError(
-            f"--strategies: unknown strategy {strategy!r}; available: {', '.join(STRATEGIES)}")
-    plant = Component(fmu, "plant")
-    master = Master([plant], connections=[], external={"plant.a_g": a_g},
-                    record={"plant": PLANT_RECORD}, unconnected_ok={"plant.U"})
-    start = dict(scenario.sets.get("plant", {}))
-    start["configuration"] = STRATEGIES[strategy]
-    unknown = set(scenario.sets) - {"plant"}
-    if unknown:
-        raise SystemStructureError(f"--set: no instance {sorted(unknown)[0]!r} in this run (plant)")
-    return master.run({"plant": start}, scenario.step, scenario.n_steps, progress=progress,
-                      label=strategy)
+def divergence_monitor(limit: float = DIVERGENCE_DRIFT):
+    def monitor(k, data):
+        row = data["plant"][k]
+        if not np.all(np.isfinite(row)):
+            return "non-finite plant response"
+        # drifts sit in the plant record at the PLANT_RECORD positions
+        d = row[[PLANT_RECORD.index(f"interstory_drift_{i}") for i in (1, 2, 3)]]
+        if np.any(np.abs(d) > limit):
+            return f"an interstory drift exceeded {limit:g} m"
+        return None
+    return monitor
 
 
-def write_csv(path: Path, res: Results, instance: str = "plant") -> None:
-    header = ",".join(["time"] + res.names[instance])
-    np.savetxt(path, np.column_stack([res.time, res.data[instance]]), delimiter=",",
-               header=header, comments="", fmt="%.10g")
-
-
-def modal_summary(fmu: Path, sets: dict[str, str]) -> dict:
-    """Natural frequencies and damper parameters, as the plant FMU computes them."""
+def plant_summary(fmu: Path, sets: dict[str, str]) -> dict:
+    """Natural frequencies, damper and true parameters, as the plant FMU computes them."""
     plant = Component(fmu, "plant_info")
     plant.set_start_values(sets)
     plant.initialize(0.0)
     vals = plant.get(["omega_1", "omega_2", "omega_3", "m_a", "k_a", "c_a"])
+    p = plant.get(["k_1", "k_2", "k_3", "alpha_3", "A_3", "beta_3", "gamma_3", "m_1", "m_2", "m_3"])
     plant.terminate()
     return {"omega_rad_s": vals[0:3], "frequency_hz": [w / (2 * math.pi) for w in vals[0:3]],
-            "amd": {"m_a": vals[3], "k_a": vals[4], "c_a": vals[5]}}
+            "amd": {"m_a": vals[3], "k_a": vals[4], "c_a": vals[5]},
+            "parameters": dict(zip(["k_1", "k_2", "k_3", "alpha", "A", "beta", "gamma"], p[:7])),
+            "weight_N": float(sum(p[7:10]) * G)}
+
+
+modal_summary = plant_summary
+
+
+def start_values(scenario: Scenario, strategy: str, allow_unstable: bool) -> dict[str, dict]:
+    gains = GAIN_SETS[scenario.gains]
+    config = STRATEGIES[strategy]
+    out = {"plant": {"noise_rms": scenario.noise_rms, **scenario.sets.get("plant", {}),
+                     "configuration": config},
+           "estimator": {"noise_rms": scenario.noise_rms, "observer": scenario.observer,
+                         "configuration": config, **scenario.sets.get("estimator", {})},
+           "controller": {"C_c": gains.C_c, "a": gains.a, "b": gains.b, "w1": gains.w1,
+                          "w2": gains.w2, "D": gains.D, "sharpness": gains.sharpness,
+                          "allow_unstable": allow_unstable, **scenario.sets.get("controller", {})}}
+    return out
+
+
+def run_strategy(fmus: dict, scenario: Scenario, strategy: str, a_g: np.ndarray, truth: dict,
+                 progress: bool = True, allow_unstable: bool = False) -> Results:
+    if strategy not in STRATEGIES:
+        raise SystemStructureError(
+            f"--strategies: unknown strategy {strategy!r}; available: {', '.join(STRATEGIES)}")
+    sysdef = system_for(strategy)
+    names = {inst for inst, _ in sysdef.instances}
+    unknown = set(scenario.sets) - {"plant", "estimator", "controller"}
+    if unknown:
+        raise SystemStructureError(f"--set: no instance {sorted(unknown)[0]!r} "
+                                   "(plant, estimator, controller)")
+    comps = [Component(fmus[fmu], inst) for inst, fmu in sysdef.instances]
+    sig = signals(a_g, truth)
+    master = Master(comps, sysdef.connections,
+                    external={dst: sig[src] for dst, src in sysdef.external.items()},
+                    record=sysdef.record, unconnected_ok=sysdef.left_at_start)
+    sv = {k: v for k, v in start_values(scenario, strategy, allow_unstable).items() if k in names}
+    return master.run(sv, scenario.step, scenario.n_steps, progress=progress, label=strategy,
+                      monitor=divergence_monitor())
+
+
+def write_csv(path: Path, res: Results) -> None:
+    cols, header = [res.time], ["time"]
+    for inst, names in res.names.items():
+        cols.append(res.data[inst])
+        header += [f"{inst}.{n}" for n in names]
+    np.savetxt(path, np.column_stack(cols), delimiter=",", header=",".join(header),
+               comments="", fmt="%.10g")
+
+
+def table3(runs: dict, amd: str = "amd") -> list[dict] | None:
+    if not all(s in runs and "peak_drift_m" in runs[s] for s in ("none", "tmd", amd)):
+        return None
+    rows = []
+    for i in range(3):
+        r = {"story": i + 1,
+             "peak_amd_over_tmd": runs[amd]["peak_drift_m"][i] / runs["tmd"]["peak_drift_m"][i],
+             "peak_amd_over_none": runs[amd]["peak_drift_m"][i] / runs["none"]["peak_drift_m"][i],
+             "l2_amd_over_tmd": runs[amd]["l2_drift_m"][i] / runs["tmd"]["l2_drift_m"][i],
+             "l2_amd_over_none": runs[amd]["l2_drift_m"][i] / runs["none"]["l2_drift_m"][i]}
+        p = PAPER_TABLE3[i + 1]
+        r["paper"] = dict(zip(["peak_amd_over_tmd", "peak_amd_over_none", "l2_amd_over_tmd",
+                               "l2_amd_over_none"], p))
+        rows.append(r)
+    return rows
+
+
+def gain_diagnosis(scenario: Scenario, fmus: dict) -> dict:
+    """Why the chosen gains would be refused (eigenvalues of the zero dynamics)."""
+    plant_sets = scenario.sets.get("controller", {})
+    model = PlantModel.build(paper_structure(), configuration="amd")
+    gains = GAIN_SETS[scenario.gains]
+    try:
+        ctrl = MRSMC(model, gains)
+        return {"stable": True, "effective_top_mass_kg": ctrl.m_eff,
+                "zero_dynamics_max_real_1_s": float(np.max(ctrl.eigenvalues.real))}
+    except UnstableGainsError as exc:
+        ctrl = MRSMC(model, gains, allow_unstable=True)
+        return {"stable": False, "refusal": str(exc), "effective_top_mass_kg": ctrl.m_eff,
+                "zero_dynamics_max_real_1_s": float(np.max(ctrl.eigenvalues.real)),
+                "note": "the controller FMU refuses these gains; the run below used allow_unstable",
+                "controller_sets": plant_sets}
 
 
 def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path,
-                 fmu_dir: Path = build.DEFAULT_OUT, progress: bool = True) -> dict:
-    """Run each strategy, write ``<strategy>.csv`` and ``metrics.json``; return the metrics."""
-    fmus = build.ensure_built(fmu_dir, ["plant"])
+                 fmu_dir: Path = build.DEFAULT_OUT, progress: bool = True,
+                 figures: bool = True) -> dict:
+    """Run each strategy, write ``<strategy>.csv``, ``metrics.json``, figures, ``report.md``."""
+    for s in strategies:
+        if s not in STRATEGIES:
+            raise SystemStructureError(
+                f"--strategies: unknown strategy {s!r}; available: {', '.join(STRATEGIES)}")
+    if scenario.gains not in GAIN_SETS:
+        raise SystemStructureError(f"--gains {scenario.gains!r}: expected {', '.join(GAIN_SETS)}")
+    fmus = build.ensure_built(fmu_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     a_g = scenario.ground_acceleration()
+    summary = plant_summary(fmus["plant"], scenario.sets.get("plant", {}))
     metrics = {
         "scenario": {"record": scenario.record.name, "record_source": scenario.record.source,
                      "record_dt_s": scenario.record.dt, "record_pga_m_s2": scenario.record.pga,
                      "pga_m_s2": scenario.pga, "duration_s": scenario.duration,
-                     "step_s": scenario.step, "sets": scenario.sets},
-        "modal": modal_summary(fmus["plant"], scenario.sets.get("plant", {})),
+                     "step_s": scenario.step, "sets": scenario.sets, "gains": scenario.gains,
+                     "gain_values": GAIN_SETS[scenario.gains].__dict__,
+                     "observer": scenario.observer, "noise_rms_m_s2": scenario.noise_rms,
+                     "one_step_delay": "U computed at step k acts on the plant over step k+1"},
+        "modal": {k: summary[k] for k in ("omega_rad_s", "frequency_hz", "amd")},
+        "building_weight_N": summary["weight_N"],
         "runs": {},
     }
+    results = {}
+    active = [s for s in strategies if STRATEGIES[s] == "amd"]
+    allow = False
+    if active:
+        metrics["gains"] = gain_diagnosis(scenario, fmus)
+        allow = not metrics["gains"]["stable"]
+        if allow and progress:
+            print(f"gains {scenario.gains!r}: {metrics['gains']['refusal']}\n"
+                  "running with allow_unstable to show the divergence", file=sys.stderr)
     for strategy in strategies:
         try:
-            res = run_plant_strategy(fmus["plant"], scenario, strategy, a_g, progress)
+            res = run_strategy(fmus, scenario, strategy, a_g, summary["parameters"], progress,
+                               allow_unstable=allow)
         except MasterError as exc:
             write_csv(out_dir / f"{strategy}.csv", exc.partial)
-            metrics["runs"][strategy] = {"failed": str(exc),
-                                         "steps": exc.partial.steps_done}
+            metrics["runs"][strategy] = {"failed": str(exc), "steps": exc.partial.steps_done}
             (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
             raise
+        results[strategy] = res
         write_csv(out_dir / f"{strategy}.csv", res)
         metrics["runs"][strategy] = strategy_metrics(res, strategy, scenario.step)
         (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    for amd, key in (("amd", "table3"), ("amd-oracle", "table3_oracle")):
+        t = table3(metrics["runs"], amd)
+        if t is not None:
+            metrics[key] = t
+            if metrics["runs"][amd].get("diverged"):
+                metrics[key + "_note"] = (f"{amd} diverged at {metrics['runs'][amd]['diverged_at_s']:g} s: "
+                                          "its ratios cover the run up to the divergence only")
+    if "gains" in metrics and not metrics["gains"]["stable"]:
+        for s in active:
+            r = metrics["runs"].get(s, {})
+            r["growth_rate_predicted_1_s"] = metrics["gains"]["zero_dynamics_max_real_1_s"]
+    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    if figures and results:
+        from .figures import control_figures
+        metrics["figures"] = [p.name for p in control_figures(results, out_dir)]
+        (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    write_report(metrics, out_dir)
     return metrics
+
+
+def _pct(v):
+    return "-" if v is None else f"{100 * v:.2f} %"
+
+
+def table3_lines(metrics: dict, key: str = "table3") -> list[str]:
+    rows = metrics.get(key)
+    if not rows:
+        return []
+    lines = ["| story | peak AMD/TMD | (paper) | peak AMD/none | (paper) | L2 AMD/TMD | (paper) "
+             "| L2 AMD/none | (paper) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in rows:
+        p = r["paper"]
+        lines.append(f"| {r['story']} | {_pct(r['peak_amd_over_tmd'])} | {_pct(p['peak_amd_over_tmd'])} "
+                     f"| {_pct(r['peak_amd_over_none'])} | {_pct(p['peak_amd_over_none'])} "
+                     f"| {_pct(r['l2_amd_over_tmd'])} | {_pct(p['l2_amd_over_tmd'])} "
+                     f"| {_pct(r['l2_amd_over_none'])} | {_pct(p['l2_amd_over_none'])} |")
+    return lines
+
+
+def write_report(metrics: dict, out_dir: Path) -> Path:
+    sc = metrics["scenario"]
+    lines = [f"# amd-cosim run: {sc['record']} at {sc['pga_m_s2']:g} m/s2", "",
+             f"- record: {sc['record_source']} (dt {sc['record_dt_s']:g} s, peak "
+             f"{sc['record_pga_m_s2']:.4g} m/s2), scaled to {sc['pga_m_s2']:g} m/s2",
+             f"- {sc['duration_s']:g} s at {1 / sc['step_s']:g} Hz; gains `{sc['gains']}` "
+             f"{sc['gain_values']}; observer `{sc['observer']}`; sensor noise "
+             f"{sc['noise_rms_m_s2']:g} m/s2 RMS",
+             f"- {sc['one_step_delay']}", ""]
+    if "gains" in metrics and not metrics["gains"]["stable"]:
+        lines += ["## Why these gains fail", "", metrics["gains"]["refusal"], ""]
+    weight = metrics["building_weight_N"]
+    tmd_stroke = metrics["runs"].get("tmd", {}).get("peak_stroke_m")
+    lines += ["## Runs", "", "| strategy | peak drift 1, 2, 3 (mm) | L2 drift 1, 2, 3 (m) | peak stroke "
+              "| peak force | diverged | wall (s) | real-time factor |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for name, r in metrics["runs"].items():
+        if "failed" in r:
+            lines.append(f"| {name} | failed after {r['steps']} steps | | | | | | |")
+            continue
+        stroke = r.get("peak_stroke_m")
+        st = "-" if stroke is None else f"{1e3 * stroke:.1f} mm" + (
+            f" ({stroke / tmd_stroke:.2f} x TMD)" if tmd_stroke else "")
+        force = r.get("peak_force_N")
+        fo = "-" if force is None else f"{force / 1e3:.1f} kN ({100 * force / weight:.2f} % of weight)"
+        div = "-" if "diverged" not in r else (f"at {r['diverged_at_s']:.3f} s" if r["diverged"] else "no")
+        lines.append(f"| {name} | " + ", ".join(f"{1e3 * v:.2f}" for v in r["peak_drift_m"])
+                     + " | " + ", ".join(f"{v:.4g}" for v in r["l2_drift_m"])
+                     + f" | {st} | {fo} | {div} | {r['wall_s']:.2f} | "
+                     f"{r['timing']['real_time_factor']:.1f} |")
+    for key, title in (("table3", "Table 3 (MRSMC with the UKF) beside the paper"),
+                       ("table3_oracle", "Table 3 with the true states (amd-oracle)")):
+        t = table3_lines(metrics, key)
+        if t:
+            lines += ["", f"## {title}", ""] + t
+    if metrics.get("figures"):
+        lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in metrics["figures"]]
+    path = out_dir / "report.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
 
 
 def print_summary(metrics: dict, file=sys.stdout) -> None:
@@ -164,13 +370,33 @@ def print_summary(metrics: dict, file=sys.stdout) -> None:
     a = m["amd"]
     print(f"damper (eq. 4): m_a = {a['m_a']:.1f} kg, k_a = {a['k_a']:.6g} N/m, c_a = {a['c_a']:.6g} N*s/m",
           file=file)
-    print(f"{'strategy':<10} {'peak drift 1..3 (mm)':<28} {'RMS drift 1..3 (mm)':<28} "
-          f"{'stroke (mm)':>11} {'wall (s)':>9}", file=file)
+    print(f"{'strategy':<11} {'peak drift 1..3 (mm)':<28} {'RMS drift 1..3 (mm)':<28} "
+          f"{'stroke (mm)':>11} {'force (kN)':>11} {'wall (s)':>9}", file=file)
     for name, r in metrics["runs"].items():
         if "failed" in r:
-            print(f"{name:<10} failed after {r['steps']} steps", file=file)
+            print(f"{name:<11} failed after {r['steps']} steps", file=file)
             continue
         pk = " ".join(f"{1e3 * v:8.2f}" for v in r["peak_drift_m"])
         rms = " ".join(f"{1e3 * v:8.2f}" for v in r["rms_drift_m"])
         stroke = f"{1e3 * r['peak_stroke_m']:11.2f}" if "peak_stroke_m" in r else f"{'-':>11}"
-        print(f"{name:<10} {pk:<28} {rms:<28} {stroke} {r['wall_s']:9.2f}", file=file)
+        force = f"{r['peak_force_N'] / 1e3:11.1f}" if "peak_force_N" in r else f"{'-':>11}"
+        print(f"{name:<11} {pk:<28} {rms:<28} {stroke} {force} {r['wall_s']:9.2f}", file=file)
+        if r.get("diverged"):
+            print(f"{'':<11} diverged at {r['diverged_at_s']:.3f} s ({r['divergence']}); growth rate "
+                  f"measured {r.get('growth_rate_measured_1_s') or float('nan'):.3g} 1/s, predicted "
+                  f"{r.get('growth_rate_predicted_1_s', float('nan')):.3g} 1/s", file=file)
+    if "gains" in metrics and not metrics["gains"]["stable"]:
+        print(f"gains {metrics['scenario']['gains']!r} refused by the controller: "
+              f"{metrics['gains']['refusal']}", file=file)
+    for key, title in (("table3", "Table 3 (amd vs paper)"), ("table3_oracle", "Table 3 (amd-oracle)")):
+        rows = metrics.get(key)
+        if not rows:
+            continue
+        print(title + ":", file=file)
+        print(f"  {'story':<6}{'peak/TMD':>18}{'peak/none':>18}{'L2/TMD':>18}{'L2/none':>18}", file=file)
+        for r in rows:
+            p = r["paper"]
+            cells = "".join(f"{_pct(r[k]):>9} ({_pct(p[k]):>7})" for k in
+                            ("peak_amd_over_tmd", "peak_amd_over_none", "l2_amd_over_tmd",
+                             "l2_amd_over_none"))
+            print(f"  {r['story']:<6}{cells}", file=file)

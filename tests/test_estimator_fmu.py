@@ -101,7 +101,7 @@ def test_plant_csv_replays_into_the_estimator_under_fmpy(fmu_dir, elcentro_490, 
     assert plant_csv.exists(), p.stderr
     cmd = [FMPY, "simulate", str(fmu_dir / "estimator.fmu"), "--input-file", str(plant_csv),
            "--stop-time", str(n * h), "--output-interval", str(h), "--output-file", str(est_csv),
-           "--start-values", "measurement_timing", "start", "observer", "acceleration",
+           "--start-values", "measurement_timing", "replay", "observer", "acceleration",
            "--output-variables", "est_displacement_3", "est_k_1"]
     p = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=600)
     assert est_csv.exists(), p.stderr
@@ -119,3 +119,27 @@ def test_plant_csv_replays_into_the_estimator_under_fmpy(fmu_dir, elcentro_490, 
     assert len(est) == n + 1
     scale = np.max(np.abs(x3))
     assert np.max(np.abs(est["est_displacement_3"][:n + 1][:len(x3)] - x3)) < 1e-9 * scale
+
+
+def test_jacobi_master_with_start_timing_matches_the_core(fmu_dir, elcentro_490):
+    """Under a Jacobi master the estimator sees acc(t_k) and the inputs for [t_k, t_k+h]."""
+    n, h = 2000, 0.001
+    plant = Component(fmu_dir / "plant.fmu", "plant")
+    est = Component(fmu_dir / "estimator.fmu", "estimator")
+    m = Master([plant, est], CONNECTIONS, external={"plant.a_g": elcentro_490,
+                                                   "estimator.a_g": elcentro_490},
+               record={"estimator": ["est_displacement_3"]},
+               unconnected_ok={"plant.U", "estimator.U"}, scheme="jacobi")
+    res = m.run({"plant": {"noise_rms": 0.05, "noise_seed": 4},
+                 "estimator": {"observer": "modified", "measurement_timing": "start"}}, h, n)
+    model = PlantModel.build(configuration="tmd")
+    sim = PlantSimulator(model, noise_rms=0.05, noise_seed=4)
+    ukf = BoucWenUKF(model, ObserverSettings(observer="modified"))
+    x3 = [0.0]
+    for k in range(n):
+        if k > 0:   # acc(t_k) was produced by the plant's step k-1 with a_g[k-1]
+            ukf.correct(sim.response[RESPONSE["measured_acceleration"]], elcentro_490[k - 1], 0.0)
+        ukf.propagate(elcentro_490[k], 0.0, h)
+        sim.step(elcentro_490[k], 0.0, h)
+        x3.append(ukf.x[2])
+    np.testing.assert_array_equal(res["estimator.est_displacement_3"], np.array(x3))

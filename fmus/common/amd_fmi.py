@@ -51,6 +51,7 @@ UNIT_DEFINITIONS = {
     "rad/s": {"rad": 1, "s": -1},
     "J": {"kg": 1, "m": 2, "s": -2},
     "1/s": {"s": -1},
+    "s/m": {"s": 1, "m": -1},
 }
 
 PARAMETER, INPUT, OUTPUT, CALCULATED = "parameter", "input", "output", "calculatedParameter"
@@ -161,6 +162,14 @@ class AmdSlave(_PythonFmuSlave):
     def step(self, current_time: float, step_size: float) -> None:  # pragma: no cover
         raise NotImplementedError
 
+    def enter_initialization_mode(self):
+        # compute the calculated parameters and initial outputs already, so that a
+        # host may read them in initialisation mode; a bad value is reported at exit
+        try:
+            self.initialize()
+        except Exception:
+            pass
+
     def exit_initialization_mode(self):
         try:
             self.initialize()
@@ -258,14 +267,14 @@ BOUCWEN_PARAMETERS = (
 
 
 def declare_model_parameters(slave: AmdSlave, core, per_story_boucwen: bool,
-                             role: str = "") -> None:
+                             role: str = "", configuration: str = "tmd") -> None:
     """Parameter ports of the structure, its damper and the configuration.
 
     ``per_story_boucwen``: ``alpha_1..3`` etc. (the plant) or one shared
     ``alpha`` etc. (the estimator's and controller's models, as in the paper).
     """
     nominal = core.paper_structure()
-    slave.port("configuration", PARAMETER, str, start="tmd",
+    slave.port("configuration", PARAMETER, str, start=configuration,
                description=f"damper configuration{role}: none | locked | tmd | amd")
     for name, unit, text in STORY_PARAMETERS:
         values = getattr(nominal, name)

@@ -5,17 +5,23 @@ parameters.
 A thin wrapper over ``amd_estimator_physics.BoucWenUKF`` (the physics core's
 private copy in this FMU).
 
-Timing (``measurement_timing``):
+Timing (``measurement_timing``; docs/estimator.md):
 
 * ``end`` (default; a Gauss-Seidel master that steps the plant first): the
   inputs set before ``doStep(t_k, h)`` are the a_g and U that act over
   [t_k, t_k + h] and the accelerations measured at t_k + h. The filter
   predicts over the step and updates; outputs are estimates at t_k + h.
-* ``start`` (a Jacobi master, or replaying a plant's fmpy output CSV): the
-  inputs are the accelerations measured at t_k and the a_g and U that acted
-  over [t_k - h, t_k]; the filter predicts over that step and updates, so
-  the outputs are estimates at t_k, one step behind the communication point.
+* ``start`` (a Jacobi master: every FMU steps on the values of t_k): the
+  accelerations measured at t_k and the a_g and U that act over
+  [t_k, t_k + h]. The filter updates with the accelerations (using the inputs
+  of the previous step, kept from the last call), then predicts over the
+  step; outputs are predictions for t_k + h.
+* ``replay`` (replaying a plant's fmpy output CSV, whose row t_k holds the
+  accelerations at t_k and the inputs that acted over [t_k - h, t_k]): the
+  filter predicts over that previous step and updates, so the outputs are
+  estimates at t_k, one step behind the communication point.
 """
+import math
 from pathlib import Path
 
 import numpy as np
@@ -79,7 +85,8 @@ class AmdEstimator(Fmi2Slave):
                   description="also observe the damper mass's absolute acceleration")
         self.port("measurement_timing", PARAMETER, str, start="end",
                   description="end: accelerations measured at the end of the step (plant "
-                              "stepped first); start: at its start (Jacobi, CSV replay)")
+                              "stepped first); start: at its start (Jacobi master); replay: "
+                              "at its start with the previous step's inputs (fmpy CSV)")
         self.port("sigma_points", PARAMETER, str, start=defaults.sigma_points,
                   description="symmetric (the paper's eq. A.2, 2n points) | merwe (2n+1)")
         self.port("redraw_sigma_points", PARAMETER, bool, start=defaults.redraw_sigma_points,
@@ -129,26 +136,39 @@ class AmdEstimator(Fmi2Slave):
             use_damper_acceleration=bool(self.use_damper_acceleration),
             sigma_points=str(self.sigma_points),
             redraw_sigma_points=bool(self.redraw_sigma_points), **kw)
-        if self.measurement_timing not in ("end", "start"):
+        if self.measurement_timing not in ("end", "start", "replay"):
             raise core.ParameterError(
-                f"measurement_timing: {self.measurement_timing!r} is not end or start")
+                f"measurement_timing: {self.measurement_timing!r} is not end, start or replay")
         self._ukf = core.BoucWenUKF(model, settings)
         self._first = True
+        self._previous_inputs = (0.0, 0.0)
         self._refresh()
 
     def _refresh(self):
+        """Write the outputs (layout: 11 states, 7 parameters, their stds, z^e, nis)."""
         u, out = self._ukf, self._out
-        out[0:11] = u.x[:11]
-        p = u.parameters()
-        sd = u.parameter_std()
-        names = core.PARAMETER_NAMES
-        for j, name in enumerate(names):
-            out[11 + j] = p[name]
-        out[18:29] = u.state_std()
-        for j, name in enumerate(names):
-            out[29 + j] = sd[name]
-        if u.z_pseudo is not None and u.n_z:
-            out[36:39] = np.nan_to_num(u.z_pseudo)
+        x, P = u.x, u.P
+        out[0:11] = x[:11]
+        for j, name in enumerate(core.PARAMETER_NAMES):
+            i = u.index.get(name)
+            if i is None:                       # known parameter: nominal, no spread
+                out[11 + j] = u.nominal[name]
+                out[29 + j] = 0.0
+                continue
+            v = x[i]
+            sd = math.sqrt(max(P[i, i], 0.0))
+            if name == "alpha":
+                val = 1.0 / (1.0 + math.exp(-v))
+                out[29 + j] = val * (1.0 - val) * sd
+            else:
+                val = u.nominal[name] * math.exp(v)
+                out[29 + j] = val * sd
+            out[11 + j] = val
+        for j in range(11):
+            out[18 + j] = math.sqrt(max(P[j, j], 0.0))
+        z = u.z_pseudo
+        if z is not None and u.n_z and math.isfinite(float(z.sum())):
+            out[36:39] = z
         else:
             out[36:39] = 0.0
         out[39] = u.nis
@@ -161,11 +181,20 @@ class AmdEstimator(Fmi2Slave):
         acc[2] = self.measured_acceleration_3
         acc[3] = self.measured_damper_acceleration
         a_g, U = float(self.a_g), float(self.U)
-        if not (self.measurement_timing == "start" and self._first):
-            # (start timing, t_0: the structure is at rest and known; nothing to do yet)
-            self._ukf.step(acc, a_g, U, step_size)
-            if self._ukf.health & core.HEALTH_MEASUREMENT_REFUSED:
-                self.log(f"{self.instance_name}: t={current_time:.6g} s: non-finite measurement "
-                         "or input refused, prediction only", Fmi2Status.warning)
+        ukf = self._ukf
+        timing = self.measurement_timing
+        ukf.health = 0
+        if timing == "end":
+            ukf.step(acc, a_g, U, step_size)
+        elif timing == "start":
+            if not self._first:          # t_0: the structure is at rest and known
+                ukf.correct(acc, *self._previous_inputs)
+            ukf.propagate(a_g, U, step_size)
+            self._previous_inputs = (a_g, U)
+        elif not self._first:            # replay; at t_0 there is nothing to do yet
+            ukf.step(acc, a_g, U, step_size)
+        if ukf.health & core.HEALTH_MEASUREMENT_REFUSED:
+            self.log(f"{self.instance_name}: t={current_time:.6g} s: non-finite measurement "
+                     "or input refused, prediction only", Fmi2Status.warning)
         self._first = False
         self._refresh()

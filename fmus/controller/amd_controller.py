@@ -1,0 +1,130 @@
+"""Controller FMU: model-reference sliding-mode control of the active mass damper
+(eqs. 12-17, typos corrected; derivation in the core's ``control`` module).
+
+A thin wrapper over ``amd_controller_physics.MRSMC``. At ``doStep(t_k, h)`` the
+reference model (the TMD structure, nominal parameters, its own hysteretic
+states) advances over [t_k, t_k + h] with the a_g input; then U is computed
+from the estimates (the estimator's outputs at t_k + h in a Gauss-Seidel
+master that steps plant, estimator, controller in that order). That U acts on
+the plant over the next step: the loop's one-step delay.
+
+At initialisation the eigenvalues of the linearised zero dynamics on S = 0 are
+computed; unstable gains are refused with a message that explains why and
+names the remedy, unless ``allow_unstable`` is set.
+"""
+import math
+from pathlib import Path
+
+import numpy as np
+from pythonfmu.default_experiment import DefaultExperiment
+from pythonfmu.enums import Fmi2Status
+
+from amd_controller_fmi import AmdSlave as Fmi2Slave
+from amd_controller_fmi import (CALCULATED, INPUT, OUTPUT, PARAMETER, declare_model_parameters,
+                                import_core, model_from_parameters)
+
+core = import_core(Path(__file__).parent, "amd_controller_physics")
+
+#: inputs: estimator outputs the law uses -> index in the core's state vector
+_STATE_INPUTS = (
+    ("est_displacement_2", 1, "m"), ("est_displacement_3", 2, "m"), ("est_damper_stroke", 3, "m"),
+    ("est_velocity_2", 5, "m/s"), ("est_velocity_3", 6, "m/s"), ("est_damper_velocity", 7, "m/s"),
+    ("est_hysteretic_state_3", 10, "1"),
+)
+_GAINS = (
+    ("C_c", "1/s", "sliding-surface coefficient C_c of S = C_c e + de/dt (eq. 12)"),
+    ("a", "1", "weight a of the floor-3 error in e"),
+    ("b", "1", "weight b of the damper-stroke error in e (b < 0: x_4 counted the other way)"),
+    ("w1", "1", "x_d3 = w1 x_m3"),
+    ("w2", "1", "x_d4 = w2 x_m4"),
+    ("D", "m/s2", "switching gain D, a bound of |a_g| (eq. 14)"),
+    ("sharpness", "s/m", "kappa in sat(S) = (2/pi) arctan(kappa S), the smooth sign(S)"),
+)
+
+
+class AmdController(Fmi2Slave):
+    """MRSMC of the active mass damper with the TMD structure as reference model."""
+
+    author = "amd-cosim developers"
+    description = ("Model-reference sliding-mode controller (MRSMC) of the active mass damper; "
+                   "reference model: the structure with the passive TMD")
+    license = "MIT"
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=100.0, step_size=0.001)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        declare_model_parameters(self, core, per_story_boucwen=False, role=" (controller model)",
+                                 configuration="amd")
+        default = core.GAIN_SETS["default"]
+        for name, unit, text in _GAINS:
+            self.port(name, PARAMETER, unit=unit, start=float(getattr(default, name)),
+                      description=text)
+        self.port("force_limit", PARAMETER, unit="N", start=0.0,
+                  description="actuator force limit |U| <= force_limit (0: unlimited)")
+        self.port("stroke_limit", PARAMETER, unit="m", start=0.0,
+                  description="beyond |x_4| > stroke_limit U does not push the damper further "
+                              "out (0: unlimited)")
+        self.port("allow_unstable", PARAMETER, bool, start=False,
+                  description="run even if the zero dynamics on S = 0 are unstable (experts)")
+        self.port("substeps", PARAMETER, int, start=1,
+                  description="RK4 sub-steps of the reference model per step")
+        self._x = np.zeros(11)
+        for name, j, unit in _STATE_INPUTS:
+            self.port(name, INPUT, unit=unit, start=0.0, description=f"estimate of state {j} "
+                      f"(from the estimator's {name})")
+        self.port("est_k_3", INPUT, unit="N/m", start=float(core.paper_structure().k[2]),
+                  description="estimate of k_3")
+        self.port("est_alpha", INPUT, unit="1", start=float(core.paper_structure().alpha[0]),
+                  description="estimate of alpha")
+        self.port("a_g", INPUT, unit="m/s2", start=0.0, description="ground acceleration a_g")
+        self._out = np.zeros(6)
+        for j, (name, unit, text) in enumerate((
+                ("U", "N", "actuator force U on the damper mass (reaction on floor 3)"),
+                ("sliding_surface", "m/s", "S = C_c e + de/dt (eq. 12)"),
+                ("tracking_error", "m", "e = a (x_3 - w1 x_m3) + b (x_4 - w2 x_m4)"),
+                ("reference_displacement_3", "m", "x_m3: floor 3 of the reference (TMD) model"),
+                ("reference_stroke", "m", "x_m4: damper stroke of the reference (TMD) model"),
+                ("U_unlimited", "N", "U before the force and stroke limits"))):
+            self.port(name, OUTPUT, unit=unit, start=0.0, description=text,
+                      getter=(lambda j=j: self._out[j]), depends_on=())
+        self.saturation = 0
+        self.port("saturation", OUTPUT, int, start=0, depends_on=(),
+                  description="bit flags: 1 force limit active, 2 stroke limit active")
+        self._derived = {"effective_top_mass": 0.0, "zero_dynamics_growth_rate": 0.0}
+        self.port("effective_top_mass", CALCULATED, unit="kg", start=0.0,
+                  description="m_3 + m_a (1 - a/b): floor 3 plus damper on S = 0",
+                  getter=lambda: self._derived["effective_top_mass"])
+        self.port("zero_dynamics_growth_rate", CALCULATED, unit="1/s", start=0.0,
+                  description="largest real part of the linearised zero-dynamics eigenvalues "
+                              "(negative: stable)",
+                  getter=lambda: self._derived["zero_dynamics_growth_rate"])
+        self._ctrl = None
+
+    def initialize(self):
+        model = model_from_parameters(self, core, per_story_boucwen=False)
+        gains = core.GainSet(**{name: float(getattr(self, name)) for name, _, _ in _GAINS})
+        limit = lambda v: math.inf if float(v) == 0 else float(v)
+        self._ctrl = core.MRSMC(model, gains, force_limit=limit(self.force_limit),
+                                stroke_limit=limit(self.stroke_limit),
+                                allow_unstable=bool(self.allow_unstable),
+                                substeps=int(self.substeps))
+        self._derived["effective_top_mass"] = self._ctrl.m_eff
+        self._derived["zero_dynamics_growth_rate"] = float(np.max(self._ctrl.eigenvalues.real))
+        if not self._ctrl.stable:
+            self.log(f"{self.instance_name}: running with unstable gains: "
+                     f"{self._ctrl.instability_message()}", Fmi2Status.warning)
+
+    def step(self, current_time, step_size):
+        x = self._x
+        for name, j, _ in _STATE_INPUTS:
+            x[j] = getattr(self, name)
+        c = self._ctrl
+        c.step(x, float(self.est_alpha), float(self.est_k_3), float(self.a_g), step_size)
+        out = self._out
+        out[0] = c.U
+        out[1] = c.sliding_surface
+        out[2] = c.tracking_error
+        out[3] = c.ref[2]
+        out[4] = c.ref[3]
+        out[5] = c.U_unlimited
+        self.saturation = int(c.saturation)

@@ -1,0 +1,90 @@
+"""The co-simulation systems of each strategy, wired once, by name.
+
+Order of the components is the Gauss-Seidel order of the paper's Figure 2:
+plant, estimator, controller. U computed by the controller at step k acts on
+the plant (and is what the estimator is told) over step k+1.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+STATE_NAMES = ([f"displacement_{i}" for i in (1, 2, 3)] + ["damper_stroke"]
+               + [f"velocity_{i}" for i in (1, 2, 3)] + ["damper_velocity"]
+               + [f"hysteretic_state_{i}" for i in (1, 2, 3)])
+
+PLANT_RECORD = (
+    [f"displacement_{i}" for i in (1, 2, 3)] + ["damper_stroke"]
+    + [f"velocity_{i}" for i in (1, 2, 3)] + ["damper_velocity"]
+    + [f"abs_acceleration_{i}" for i in (1, 2, 3)] + ["damper_abs_acceleration"]
+    + [f"interstory_drift_{i}" for i in (1, 2, 3)]
+    + [f"hysteretic_state_{i}" for i in (1, 2, 3)]
+    + [f"story_force_{i}" for i in (1, 2, 3)]
+    + ["energy_input", "energy_actuator", "energy_kinetic", "energy_elastic",
+       "energy_viscous", "energy_hysteretic"]
+)
+PARAMETER_NAMES = ("k_1", "k_2", "k_3", "alpha", "A", "beta", "gamma")
+ESTIMATOR_RECORD = ([f"est_{n}" for n in STATE_NAMES] + [f"est_{p}" for p in PARAMETER_NAMES]
+                    + [f"std_{p}" for p in PARAMETER_NAMES]
+                    + [f"pseudo_observation_{i}" for i in (1, 2, 3)] + ["nis", "health"])
+CONTROLLER_RECORD = ["U", "sliding_surface", "tracking_error", "reference_displacement_3",
+                     "reference_stroke", "U_unlimited", "saturation"]
+
+#: controller inputs fed by the estimator (same names on both sides)
+CONTROLLER_STATE_INPUTS = ["est_displacement_2", "est_displacement_3", "est_damper_stroke",
+                           "est_velocity_2", "est_velocity_3", "est_damper_velocity",
+                           "est_hysteretic_state_3"]
+CONTROLLER_PARAMETER_INPUTS = ["est_k_3", "est_alpha"]
+
+MEASUREMENTS = [(f"plant.measured_acceleration_{i}", f"estimator.measured_acceleration_{i}")
+                for i in (1, 2, 3)] + [
+    ("plant.measured_damper_acceleration", "estimator.measured_damper_acceleration")]
+
+#: strategy -> plant configuration
+STRATEGY_CONFIGURATION = {"none": "none", "tmd": "tmd", "amd": "amd", "amd-oracle": "amd"}
+
+
+@dataclass
+class System:
+    """Instances (in stepping order), connections, external feeds and what to record."""
+
+    instances: list[tuple[str, str]]                 # (instance name, FMU name)
+    connections: list[tuple[str, str]]
+    external: dict[str, str] = field(default_factory=dict)     # input -> signal name
+    left_at_start: set[str] = field(default_factory=set)
+    record: dict[str, list[str]] = field(default_factory=dict)
+
+
+def system_for(strategy: str) -> System:
+    """The wiring of one strategy."""
+    if strategy in ("none", "tmd"):
+        return System([("plant", "plant")], [], {"plant.a_g": "a_g"}, {"plant.U"},
+                      {"plant": PLANT_RECORD})
+    if strategy == "amd":
+        conns = list(MEASUREMENTS)
+        conns += [(f"estimator.{n}", f"controller.{n}")
+                  for n in CONTROLLER_STATE_INPUTS + CONTROLLER_PARAMETER_INPUTS]
+        conns += [("controller.U", "plant.U"), ("controller.U", "estimator.U")]
+        return System([("plant", "plant"), ("estimator", "estimator"),
+                       ("controller", "controller")], conns,
+                      {"plant.a_g": "a_g", "estimator.a_g": "a_g", "controller.a_g": "a_g"},
+                      set(),
+                      {"plant": PLANT_RECORD, "estimator": ESTIMATOR_RECORD,
+                       "controller": CONTROLLER_RECORD})
+    if strategy == "amd-oracle":
+        # the controller is fed the plant's true states and parameters
+        conns = [(f"plant.{n[4:]}", f"controller.{n}") for n in CONTROLLER_STATE_INPUTS]
+        conns += [("controller.U", "plant.U")]
+        return System([("plant", "plant"), ("controller", "controller")], conns,
+                      {"plant.a_g": "a_g", "controller.a_g": "a_g",
+                       "controller.est_k_3": "true_k_3", "controller.est_alpha": "true_alpha"},
+                      set(), {"plant": PLANT_RECORD, "controller": CONTROLLER_RECORD})
+    raise ValueError(f"unknown strategy {strategy!r}; available: {', '.join(STRATEGY_CONFIGURATION)}")
+
+
+def signals(a_g: np.ndarray, true_parameters: dict) -> dict[str, np.ndarray]:
+    """The external signals a system may use."""
+    n = len(a_g)
+    return {"a_g": a_g, "true_k_3": np.full(n, true_parameters["k_3"]),
+            "true_alpha": np.full(n, true_parameters["alpha"])}

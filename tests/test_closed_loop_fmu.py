@@ -1,0 +1,100 @@
+"""The controller FMU and the three-FMU loop through fmpy."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import read_model_description
+from fmpy.validation import validate_fmu
+
+from amd_cosim.fmi_host import Component, FmiCallError
+from amd_cosim.inprocess import closed_loop_inprocess
+from amd_cosim.records import elcentro_peer
+from amd_cosim.scenario import Scenario, run_strategy
+from amdcosim_physics import GAIN_SETS, RESPONSE, ObserverSettings, PlantModel
+
+EXE = str(Path(sys.executable).parent / "amd-cosim")
+
+
+def test_controller_description(fmu_dir):
+    path = str(fmu_dir / "controller.fmu")
+    assert validate_fmu(path) == []
+    md = read_model_description(path)
+    for v in md.modelVariables:
+        assert v.description and v.start is not None, v.name
+        if v.type == "Real":
+            assert v.unit, v.name
+    assert all(u.dependencies == [] for u in md.outputs)
+    est = read_model_description(str(fmu_dir / "estimator.fmu"))
+    est_out = {v.name for v in est.modelVariables if v.causality == "output"}
+    ins = {v.name for v in md.modelVariables if v.causality == "input"} - {"a_g"}
+    assert ins <= est_out          # every controller input is an estimator output, by name
+
+
+def test_controller_refuses_the_printed_gains_and_names_the_remedy(fmu_dir):
+    c = Component(fmu_dir / "controller.fmu", "controller")
+    g = GAIN_SETS["paper"]
+    c.set_start_values({"a": g.a, "b": g.b, "w1": g.w1, "w2": g.w2, "C_c": g.C_c})
+    with pytest.raises(FmiCallError, match="unstable") as err:
+        c.initialize(0.0)
+    assert "b < 0" in str(err.value) and "allow_unstable" in str(err.value)
+    c2 = Component(fmu_dir / "controller.fmu", "controller2")
+    c2.set_start_values({"a": g.a, "b": g.b, "allow_unstable": True})
+    c2.initialize(0.0)
+    assert c2.get(["zero_dynamics_growth_rate"])[0] == pytest.approx(5.0, abs=0.05)
+    assert any("unstable gains" in line for line in c2.log)
+
+
+@pytest.mark.parametrize("strategy", ["amd", "amd-oracle"])
+def test_the_loop_through_fmus_equals_the_loop_on_the_cores(fmu_dir, elcentro_490, strategy):
+    n = 2500
+    sc = Scenario(record=elcentro_peer(), duration=n * 0.001, noise_rms=0.05)
+    a_g = elcentro_490[: n + 1]
+    truth = {"k_3": 6.165e7, "alpha": 0.5}
+    fmus = {k: fmu_dir / f"{k}.fmu" for k in ("plant", "estimator", "controller")}
+    res = run_strategy(fmus, sc, strategy, a_g, truth, progress=False)
+    model = PlantModel.build(configuration="amd")
+    settings = ObserverSettings(observer="modified") if strategy == "amd" else None
+    core = closed_loop_inprocess(model, model, GAIN_SETS["default"], a_g, 0.001, n,
+                                 settings=settings, noise_rms=0.05)
+    np.testing.assert_array_equal(res["controller.U"], core["U"])
+    for i in (1, 2, 3):
+        np.testing.assert_array_equal(res[f"plant.interstory_drift_{i}"],
+                                      core["response"][:, RESPONSE["interstory_drift"].start + i - 1])
+
+
+def test_run_reports_table3_force_and_divergence(tmp_path, fmu_dir):
+    p = subprocess.run([EXE, "run", "--duration", "4", "--out", str(tmp_path / "r"), "--fmus",
+                        str(fmu_dir), "--quiet", "--gains", "paper"],
+                       capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr
+    m = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    amd = m["runs"]["amd"]
+    assert amd["diverged"] is True and 1.0 < amd["diverged_at_s"] < 4.0
+    assert amd["growth_rate_predicted_1_s"] == pytest.approx(5.0, abs=0.05)
+    assert 3.0 < amd["growth_rate_measured_1_s"] < 7.0
+    assert not m["gains"]["stable"] and "b < 0" in m["gains"]["refusal"]
+    assert len(m["table3"]) == 3 and {"story", "peak_amd_over_tmd", "peak_amd_over_none",
+                                      "l2_amd_over_tmd", "l2_amd_over_none"} <= set(m["table3"][0])
+    assert amd["peak_force_N"] > 0 and "real_time_factor" in amd["timing"]
+    report = (tmp_path / "r" / "report.md").read_text()
+    assert "Why these gains fail" in report and "fig11_actuator_force.png" in report
+    for f in ("fig8_story_displacements.png", "fig9_interstory_drifts.png",
+              "fig10_damper_stroke.png", "fig12_sliding_surface.png"):
+        assert (tmp_path / "r" / f).stat().st_size > 10_000
+
+
+@pytest.mark.paper
+def test_paper_run_three_fmus_default_gains(tmp_path, fmu_dir):
+    """The main job: none, tmd, amd through the FMUs, 100 s at 1 kHz, El Centro at 490 Gal."""
+    p = subprocess.run([EXE, "run", "--out", str(tmp_path / "r"), "--fmus", str(fmu_dir),
+                        "--quiet", "--strategies", "none,tmd,amd,amd-oracle"],
+                       capture_output=True, text=True, timeout=3600)
+    assert p.returncode == 0, p.stderr
+    print(p.stdout)
+    m = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    assert not m["runs"]["amd"]["diverged"]
+    for row in m["table3"]:
+        assert row["peak_amd_over_tmd"] < 1.0
