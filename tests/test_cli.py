@@ -32,8 +32,11 @@ def test_run_short(tmp_path, fmu_dir):
     assert p.returncode == 0, p.stderr
     m = json.loads((tmp_path / "r" / "metrics.json").read_text())
     check_metrics(m, ["none", "tmd"])
-    data = np.genfromtxt(tmp_path / "r" / "tmd.csv", delimiter=",", names=True)
-    assert len(data) == 5001 and "interstory_drift_1" in data.dtype.names
+    check_metrics(m, ["amd"])
+    header = (tmp_path / "r" / "tmd.csv").read_text().splitlines()[0].split(",")
+    data = np.loadtxt(tmp_path / "r" / "tmd.csv", delimiter=",", skiprows=1)
+    assert len(data) == 5001 and "plant.interstory_drift_1" in header
+    assert "controller.U" in (tmp_path / "r" / "amd.csv").read_text().splitlines()[0]
     assert "natural frequencies" in p.stdout
 
 
