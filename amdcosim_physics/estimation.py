@@ -183,6 +183,38 @@ def _ukf_update(x, P, sigmas, Wm, Wc, Pb, X, Xdot, a_g, U, config, n_acc, z_rows
     return nis
 
 
+@njit(cache=True)
+def _output_vector(x, P, index7, kind7, nominal7, z_pseudo, has_z, nis, out):
+    """The estimator's outputs: 11 states, 7 parameters (natural units), their standard
+    deviations (delta method), z^e and the NIS, into ``out`` (40,)."""
+    for j in range(11):
+        out[j] = x[j]
+        out[18 + j] = math.sqrt(max(P[j, j], 0.0))
+    for j in range(7):
+        i = index7[j]
+        if i < 0:                      # known: nominal value, no spread
+            out[11 + j] = nominal7[j]
+            out[29 + j] = 0.0
+            continue
+        v = x[i]
+        sd = math.sqrt(max(P[i, i], 0.0))
+        if kind7[j] == _KIND_LOGIT:
+            val = 1.0 / (1.0 + math.exp(-v))
+            out[29 + j] = val * (1.0 - val) * sd
+        else:
+            val = nominal7[j] * math.exp(v)
+            out[29 + j] = val * sd
+        out[11 + j] = val
+    ok = has_z
+    if ok:
+        for j in range(3):
+            if not math.isfinite(z_pseudo[j]):
+                ok = False
+    for j in range(3):
+        out[36 + j] = z_pseudo[j] if ok else 0.0
+    out[39] = nis
+
+
 class SymmetricSigmaPoints:
     """The paper's scheme (eq. A.2): 2n points x +/- columns of sqrt(n P), weights 1/(2n)."""
 
@@ -394,6 +426,11 @@ class BoucWenUKF:
         self._no_energy = np.zeros((1, 4))
         self._h = 1.0 / s.substeps
         self._p_post = self.base.copy()
+        self._index7 = np.array([self.index.get(p, -1) for p in PARAMETER_NAMES], dtype=np.int64)
+        self._kind7 = np.array([_KIND_LOGIT if p == "alpha" else _KIND_LOG for p in PARAMETER_NAMES],
+                               dtype=np.int64)
+        self._nominal7 = np.array([self.nominal[p] for p in PARAMETER_NAMES], dtype=float)
+        self._no_z = np.zeros(3)
         self._x_saved = np.empty(n)
         self._P_saved = np.empty((n, n))
         self._prediction_failed = False
@@ -455,6 +492,12 @@ class BoucWenUKF:
             v = est[name]
             out[name] = v * (1 - v) * sd if name == "alpha" else v * sd
         return out
+
+    def outputs(self, out: np.ndarray) -> None:
+        """Fill ``out`` (40,): states, parameters, their stds, z^e, NIS (the FMU's outputs)."""
+        z = self.z_pseudo if self.z_pseudo is not None else self._no_z
+        _output_vector(self.x, self.P, self._index7, self._kind7, self._nominal7, z,
+                       self.n_z > 0 and self.z_pseudo is not None, self.nis, out)
 
     def state_std(self) -> np.ndarray:
         return np.sqrt(np.maximum(np.diag(self.P)[:N_STATE], 0.0))

@@ -76,6 +76,14 @@ def cmd_identify(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    from .bench import main_json, run_bench
+    report = run_bench(args.record, args.duration, args.step, args.observer, Path(args.fmus))
+    if args.json:
+        main_json(Path(args.json), report)
+    return 0
+
+
 def cmd_info(args) -> int:
     from .scenario import plant_summary, parse_sets
     fmus = build.ensure_built(Path(args.fmus), ["plant"])
@@ -138,6 +146,15 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--no-figures", action="store_true")
     p.set_defaults(func=cmd_identify)
+
+    p = sub.add_parser("bench", help="time the three-FMU loop against the in-process loop")
+    p.add_argument("--record", default="elcentro")
+    p.add_argument("--duration", type=float, default=100.0)
+    p.add_argument("--step", type=float, default=0.001)
+    p.add_argument("--observer", default="modified", choices=["modified", "acceleration"])
+    p.add_argument("--fmus", default=str(build.DEFAULT_OUT))
+    p.add_argument("--json", default=None, help="also write the figures to this JSON file")
+    p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("info", help="print natural frequencies and the damper parameters")
     p.add_argument("--set", action="append", metavar="NAME=VALUE")

@@ -161,9 +161,18 @@ class Component:
             raise FmiCallError(self.name, "fmi2ExitInitializationMode", start_time, "error",
                                list(self.log))
 
-    def get(self, names: list[str]) -> list[float]:
-        vrs = [self.variable(n).valueReference for n in names]
-        return self._call("fmi2GetReal", self.slave.getReal, vrs)
+    def get(self, names: list[str]) -> list:
+        """Values by name (Real, Integer, Boolean or String), in the order given."""
+        out = []
+        for n in names:
+            v = self.variable(n)
+            fn = {"Real": ("fmi2GetReal", self.slave.getReal),
+                  "Integer": ("fmi2GetInteger", self.slave.getInteger),
+                  "Boolean": ("fmi2GetBoolean", self.slave.getBoolean),
+                  "String": ("fmi2GetString", self.slave.getString)}[v.type]
+            value = self._call(fn[0], fn[1], [v.valueReference])[0]
+            out.append(value.decode() if isinstance(value, bytes) else value)
+        return out
 
     # -- the per-step path ----------------------------------------------------
     def bind(self, inputs: list[str], outputs: list[str]) -> tuple[np.ndarray, np.ndarray]:
@@ -190,6 +199,8 @@ class Component:
             *[self.variable(n).valueReference for n in ints])
         self._int_val = (fmi2Integer * len(ints))()
         self._n_in, self._n_out, self._n_int = len(inputs), len(reals), len(ints)
+        self._set_real, self._get_real = self._raw("fmi2SetReal"), self._raw("fmi2GetReal")
+        self._get_integer, self._do_step = self._raw("fmi2GetInteger"), self._raw("fmi2DoStep")
         in_view = np.ctypeslib.as_array(self._in_val) if inputs else np.zeros(0)
         if not ints:
             self._merge = None
@@ -201,25 +212,35 @@ class Component:
                        np.ctypeslib.as_array(self._int_val))
         return in_view, combined
 
+    # The per-step calls go to the C functions directly (fmpy's wrapper costs about
+    # 2 us a call); their status is checked here, in one place, as for every other call.
+    def _raw(self, name: str):
+        return self.slave._functions[name]
+
+    def _check(self, function: str, status: int) -> None:
+        if status > 1:      # discard, error, fatal
+            raise FmiCallError(self.name, function, self._time,
+                               _STATUS[status] if 0 <= status < 6 else str(status), list(self.log))
+
     def set_inputs(self) -> None:
         if self._n_in:
-            self._call("fmi2SetReal", self.slave.fmi2SetReal, self.slave.component,
-                       self._in_vr, self._n_in, self._in_val)
+            self._check("fmi2SetReal", self._set_real(self.slave.component, self._in_vr,
+                                                      self._n_in, self._in_val))
 
     def read_outputs(self) -> None:
+        c = self.slave.component
         if self._n_out:
-            self._call("fmi2GetReal", self.slave.fmi2GetReal, self.slave.component,
-                       self._out_vr, self._n_out, self._out_val)
+            self._check("fmi2GetReal", self._get_real(c, self._out_vr, self._n_out, self._out_val))
         if self._merge is not None:
-            self._call("fmi2GetInteger", self.slave.fmi2GetInteger, self.slave.component,
-                       self._int_vr, self._n_int, self._int_val)
+            self._check("fmi2GetInteger", self._get_integer(c, self._int_vr, self._n_int,
+                                                            self._int_val))
             combined, ri, ii, rv, iv = self._merge
             combined[ri] = rv
             combined[ii] = iv
 
     def do_step(self, t: float, h: float) -> None:
         self._time = t
-        self._call("fmi2DoStep", self.slave.fmi2DoStep, self.slave.component, t, h, ctypes.c_int(1))
+        self._check("fmi2DoStep", self._do_step(self.slave.component, t, h, 1))
 
     def terminate(self) -> None:
         """fmi2Terminate; the instance is deliberately not freed (module docstring)."""

@@ -111,7 +111,8 @@ class Master:
         self.external = {k: v[1] for k, v in sources.items() if v[0] == "ext"}
 
     def run(self, start_values: dict[str, dict], step: float, n_steps: int,
-            progress: bool = False, label: str = "", monitor=None, monitor_every: int = 100) -> Results:
+            progress: bool = False, label: str = "", monitor=None, monitor_every: int = 100,
+            final: dict[str, list[str]] | None = None) -> Results:
         """Initialise and step every component; ``monitor(k, data)`` may return a reason
         to stop early (checked every ``monitor_every`` steps): the results are then cut
         at that step and the reason is in ``extra["stopped"]``."""
@@ -131,15 +132,23 @@ class Master:
             i_buf, o_buf = c.bind(names_in, self.record[c.name])
             in_bufs.append(i_buf)
             out_bufs.append(o_buf)
+        # per component: one numpy assignment per source (external signals, each component)
         for ci, c in enumerate(comps):
-            plan = []
-            for j, key in enumerate(k for k in self._sources if k.startswith(c.name + ".")):
-                s = self._sources[key]
-                if s[0] == "ext":
-                    plan.append((j, "ext", s[1], 0))
-                else:
-                    plan.append((j, "conn", self.index[s[1]], self.record[s[1]].index(s[2])))
-            plans.append(plan)
+            keys = [k for k in self._sources if k.startswith(c.name + ".")]
+            ext_j = [j for j, key in enumerate(keys) if self._sources[key][0] == "ext"]
+            ext = (np.array(ext_j, dtype=np.intp),
+                   np.column_stack([self._sources[keys[j]][1][:n_steps] for j in ext_j])
+                   if ext_j else None)
+            groups = {}
+            for j, key in enumerate(keys):
+                src = self._sources[key]
+                if src[0] == "conn":
+                    si = self.index[src[1]]
+                    d, sidx = groups.setdefault(si, ([], []))
+                    d.append(j)
+                    sidx.append(self.record[src[1]].index(src[2]))
+            plans.append((ext, [(si, np.array(d, dtype=np.intp), np.array(sx, dtype=np.intp))
+                                for si, (d, sx) in groups.items()]))
         data = {c.name: np.full((n_steps + 1, len(self.record[c.name])), np.nan) for c in comps}
         for ci, c in enumerate(comps):
             c.read_outputs()
@@ -161,11 +170,11 @@ class Master:
                         prev[ci][:] = out_bufs[ci]
                 for ci, c in enumerate(comps):
                     buf = in_bufs[ci]
-                    for j, kind, src, idx in plans[ci]:
-                        if kind == "ext":
-                            buf[j] = src[k]
-                        else:
-                            buf[j] = prev[src][idx] if jacobi else out_bufs[src][idx]
+                    (ext_dst, ext_mat), groups = plans[ci]
+                    if ext_mat is not None:
+                        buf[ext_dst] = ext_mat[k]
+                    for si, dst, sidx in groups:
+                        buf[dst] = (prev[si] if jacobi else out_bufs[si])[sidx]
                     c.set_inputs()
                     t0 = clock()
                     c.do_step(t, step)
@@ -190,10 +199,18 @@ class Master:
         finally:
             if progress:
                 print(file=sys.stderr)
+            final_values = {}
             for c in comps:
+                names = (final or {}).get(c.name, [])
+                if names:
+                    try:
+                        final_values.update({f"{c.name}.{n}": v for n, v in zip(names, c.get(names))})
+                    except FmiCallError:
+                        pass
                 c.terminate()
         done = n_steps if stopped is None else stopped[0]
-        extra = {"step_time_s": {c.name: step_times[i, :done] for i, c in enumerate(comps)}}
+        extra = {"step_time_s": {c.name: step_times[i, :done] for i, c in enumerate(comps)},
+                 "final": final_values}
         if stopped is not None:
             extra["stopped"] = {"step": stopped[0], "time_s": stopped[0] * step, "reason": stopped[1]}
         return Results(times[:done + 1], {n: d[:done + 1] for n, d in data.items()}, self.record,

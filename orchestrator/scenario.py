@@ -98,8 +98,10 @@ def strategy_metrics(res: Results, strategy: str, step: float) -> dict:
     m["peak_abs_acc_m_s2"] = [float(v) for v in np.max(np.abs(acc), axis=0)]
     if STRATEGIES.get(strategy) in ("tmd", "amd"):
         m["peak_stroke_m"] = float(np.max(np.abs(res["plant.damper_stroke"])))
-    e = {n: float(res[f"plant.energy_{n}"][-1]) for n in
-         ("input", "actuator", "kinetic", "elastic", "viscous", "hysteretic")}
+    final = res.extra.get("final", {})
+    e = {n: float(final[f"plant.energy_{n}"] if f"plant.energy_{n}" in final
+                  else res[f"plant.energy_{n}"][-1])
+         for n in ("input", "actuator", "kinetic", "elastic", "viscous", "hysteretic")}
     supplied = e["input"] + e["actuator"]
     stored = e["kinetic"] + e["elastic"] + e["viscous"] + e["hysteretic"]
     m["energy_J"] = e
@@ -115,7 +117,11 @@ def strategy_metrics(res: Results, strategy: str, step: float) -> dict:
     if "controller" in res.data:
         U = res["controller.U"]
         m["peak_force_N"] = float(np.max(np.abs(U)))
-        m["saturated_fraction"] = float(np.mean(res["controller.saturation"] > 0))
+        if "controller.saturated_steps" in final:
+            m["saturated_fraction"] = float(final["controller.saturated_steps"]) / max(res.steps_done, 1)
+        if "estimator.health_steps" in final:
+            m["estimator_health"] = {"steps_flagged": int(final["estimator.health_steps"]),
+                                     "flags_seen": int(final["estimator.health_seen"])}
         m["peak_sliding_surface_m_s"] = float(np.max(np.abs(res["controller.sliding_surface"])))
         stopped = res.extra.get("stopped")
         m["diverged"] = stopped is not None
@@ -126,13 +132,15 @@ def strategy_metrics(res: Results, strategy: str, step: float) -> dict:
     return m
 
 
-def divergence_monitor(limit: float = DIVERGENCE_DRIFT):
+def divergence_monitor(names: list[str], limit: float = DIVERGENCE_DRIFT):
+    """Stop a run once an interstory drift exceeds ``limit`` or the plant goes non-finite."""
+    cols = [names.index(f"interstory_drift_{i}") for i in (1, 2, 3)]
+
     def monitor(k, data):
         row = data["plant"][k]
         if not np.all(np.isfinite(row)):
             return "non-finite plant response"
-        # drifts sit in the plant record at the PLANT_RECORD positions
-        d = row[[PLANT_RECORD.index(f"interstory_drift_{i}") for i in (1, 2, 3)]]
+        d = row[cols]
         if np.any(np.abs(d) > limit):
             return f"an interstory drift exceeded {limit:g} m"
         return None
@@ -187,7 +195,7 @@ def run_strategy(fmus: dict, scenario: Scenario, strategy: str, a_g: np.ndarray,
                     record=sysdef.record, unconnected_ok=sysdef.left_at_start)
     sv = {k: v for k, v in start_values(scenario, strategy, allow_unstable).items() if k in names}
     return master.run(sv, scenario.step, scenario.n_steps, progress=progress, label=strategy,
-                      monitor=divergence_monitor())
+                      monitor=divergence_monitor(master.record["plant"]), final=sysdef.final)
 
 
 def write_csv(path: Path, res: Results) -> None:

@@ -24,18 +24,32 @@ PLANT_RECORD = (
     + ["energy_input", "energy_actuator", "energy_kinetic", "energy_elastic",
        "energy_viscous", "energy_hysteretic"]
 )
+#: recorded at every step in the closed-loop runs (metrics, Table 3, Figs. 8-12)
+PLANT_LOOP_RECORD = ([f"displacement_{i}" for i in (1, 2, 3)] + ["damper_stroke"]
+                     + [f"abs_acceleration_{i}" for i in (1, 2, 3)]
+                     + [f"interstory_drift_{i}" for i in (1, 2, 3)])
+#: read once, at the end of a run
+PLANT_FINAL = ["energy_input", "energy_actuator", "energy_kinetic", "energy_elastic",
+               "energy_viscous", "energy_hysteretic"]
 PARAMETER_NAMES = ("k_1", "k_2", "k_3", "alpha", "A", "beta", "gamma")
 ESTIMATOR_RECORD = ([f"est_{n}" for n in STATE_NAMES] + [f"est_{p}" for p in PARAMETER_NAMES]
                     + [f"std_{p}" for p in PARAMETER_NAMES]
                     + [f"pseudo_observation_{i}" for i in (1, 2, 3)] + ["nis", "health"])
 CONTROLLER_RECORD = ["U", "sliding_surface", "tracking_error", "reference_displacement_3",
-                     "reference_stroke", "U_unlimited", "saturation"]
+                     "reference_stroke", "U_unlimited"]
+#: counters read once at the end of a closed-loop run
+ESTIMATOR_FINAL = ["health_steps", "health_seen"]
+CONTROLLER_FINAL = ["saturated_steps"]
 
 #: controller inputs fed by the estimator (same names on both sides)
 CONTROLLER_STATE_INPUTS = ["est_displacement_2", "est_displacement_3", "est_damper_stroke",
                            "est_velocity_2", "est_velocity_3", "est_damper_velocity",
                            "est_hysteretic_state_3"]
 CONTROLLER_PARAMETER_INPUTS = ["est_k_3", "est_alpha"]
+#: what the closed-loop runs record of the estimator (the identify command records all)
+ESTIMATOR_LOOP_RECORD = (["est_displacement_1"] + CONTROLLER_STATE_INPUTS
+                         + [f"est_{p}" for p in PARAMETER_NAMES])
+
 
 MEASUREMENTS = [(f"plant.measured_acceleration_{i}", f"estimator.measured_acceleration_{i}")
                 for i in (1, 2, 3)] + [
@@ -54,6 +68,7 @@ class System:
     external: dict[str, str] = field(default_factory=dict)     # input -> signal name
     left_at_start: set[str] = field(default_factory=set)
     record: dict[str, list[str]] = field(default_factory=dict)
+    final: dict[str, list[str]] = field(default_factory=dict)   # read once, after the last step
 
 
 def system_for(strategy: str) -> System:
@@ -70,8 +85,10 @@ def system_for(strategy: str) -> System:
                        ("controller", "controller")], conns,
                       {"plant.a_g": "a_g", "estimator.a_g": "a_g", "controller.a_g": "a_g"},
                       set(),
-                      {"plant": PLANT_RECORD, "estimator": ESTIMATOR_RECORD,
-                       "controller": CONTROLLER_RECORD})
+                      {"plant": PLANT_LOOP_RECORD, "estimator": ESTIMATOR_LOOP_RECORD,
+                       "controller": CONTROLLER_RECORD},
+                      {"plant": PLANT_FINAL, "estimator": ESTIMATOR_FINAL,
+                       "controller": CONTROLLER_FINAL})
     if strategy == "amd-oracle":
         # the controller is fed the plant's true states and parameters
         conns = [(f"plant.{n[4:]}", f"controller.{n}") for n in CONTROLLER_STATE_INPUTS]
@@ -79,7 +96,8 @@ def system_for(strategy: str) -> System:
         return System([("plant", "plant"), ("controller", "controller")], conns,
                       {"plant.a_g": "a_g", "controller.a_g": "a_g",
                        "controller.est_k_3": "true_k_3", "controller.est_alpha": "true_alpha"},
-                      set(), {"plant": PLANT_RECORD, "controller": CONTROLLER_RECORD})
+                      set(), {"plant": PLANT_LOOP_RECORD, "controller": CONTROLLER_RECORD},
+                      {"plant": PLANT_FINAL, "controller": CONTROLLER_FINAL})
     raise ValueError(f"unknown strategy {strategy!r}; available: {', '.join(STRATEGY_CONFIGURATION)}")
 
 

@@ -73,6 +73,8 @@ class AmdSlave(_PythonFmuSlave):
         self._units: dict[str, str] = {}
         self._depends: dict[str, tuple[str, ...] | None] = {}
         self._failure: str | None = None
+        self._getter_cache: dict = {}
+        self._setter_cache: dict = {}
 
     # -- declaring ports --------------------------------------------------
     def port(self, name: str, causality: str, kind=float, *, unit: str | None = None,
@@ -112,6 +114,33 @@ class AmdSlave(_PythonFmuSlave):
             self._units[name] = unit
         if causality == OUTPUT:
             self._depends[name] = depends_on
+
+    # -- fast access (pythonfmu checks types variable by variable on every call) --
+    def _accessors(self, vrs, cls, cache, kind):
+        key = (cls, tuple(vrs))
+        found = cache.get(key)
+        if found is None:
+            found = []
+            for vr in vrs:
+                var = self.vars[vr]
+                if not isinstance(var, cls):
+                    raise TypeError(f"{var.name} (valueReference={vr}) is not of type {cls.__name__}")
+                f = var.getter if kind == "get" else var.setter
+                if f is None:
+                    raise TypeError(f"{var.name} (valueReference={vr}) cannot be set")
+                found.append(f)
+            cache[key] = found
+        return found
+
+    def get_real(self, vrs):
+        return [float(g()) for g in self._accessors(vrs, Real, self._getter_cache, "get")]
+
+    def get_integer(self, vrs):
+        return [int(g()) for g in self._accessors(vrs, Integer, self._getter_cache, "get")]
+
+    def set_real(self, vrs, values):
+        for f, v in zip(self._accessors(vrs, Real, self._setter_cache, "set"), values):
+            f(v)
 
     # -- model description --------------------------------------------------
     def to_xml(self, model_options=dict()) -> Element:

@@ -90,6 +90,9 @@ class AmdController(Fmi2Slave):
         self.saturation = 0
         self.port("saturation", OUTPUT, int, start=0, depends_on=(),
                   description="bit flags: 1 force limit active, 2 stroke limit active")
+        self.saturated_steps = 0
+        self.port("saturated_steps", OUTPUT, int, start=0, depends_on=(),
+                  description="number of steps so far with a force or stroke limit active")
         self._derived = {"effective_top_mass": 0.0, "zero_dynamics_growth_rate": 0.0}
         self.port("effective_top_mass", CALCULATED, unit="kg", start=0.0,
                   description="m_3 + m_a (1 - a/b): floor 3 plus damper on S = 0",
@@ -108,6 +111,7 @@ class AmdController(Fmi2Slave):
                                 stroke_limit=limit(self.stroke_limit),
                                 allow_unstable=bool(self.allow_unstable),
                                 substeps=int(self.substeps))
+        self.saturated_steps = 0
         self._derived["effective_top_mass"] = self._ctrl.m_eff
         self._derived["zero_dynamics_growth_rate"] = float(np.max(self._ctrl.eigenvalues.real))
         if not self._ctrl.stable:
@@ -128,3 +132,5 @@ class AmdController(Fmi2Slave):
         out[4] = c.ref[3]
         out[5] = c.U_unlimited
         self.saturation = int(c.saturation)
+        if self.saturation:
+            self.saturated_steps += 1

@@ -21,7 +21,6 @@ Timing (``measurement_timing``; docs/estimator.md):
   filter predicts over that previous step and updates, so the outputs are
   estimates at t_k, one step behind the communication point.
 """
-import math
 from pathlib import Path
 
 import numpy as np
@@ -123,6 +122,12 @@ class AmdEstimator(Fmi2Slave):
                   description="0 healthy; bit flags 1 covariance repaired, 2 estimate out of "
                               "physical bounds, 4 innovation persistently inconsistent, "
                               "8 measurement refused (prediction only)")
+        self.health_steps = 0
+        self.port("health_steps", OUTPUT, int, start=0, depends_on=(),
+                  description="number of steps so far with a nonzero health flag")
+        self.health_seen = 0
+        self.port("health_seen", OUTPUT, int, start=0, depends_on=(),
+                  description="bitwise OR of every health flag so far")
         self._ukf = None
         self._first = True
         self._acc = np.zeros(4)
@@ -142,37 +147,17 @@ class AmdEstimator(Fmi2Slave):
         self._ukf = core.BoucWenUKF(model, settings)
         self._first = True
         self._previous_inputs = (0.0, 0.0)
+        self.health_steps = self.health_seen = 0
         self._refresh()
 
     def _refresh(self):
         """Write the outputs (layout: 11 states, 7 parameters, their stds, z^e, nis)."""
-        u, out = self._ukf, self._out
-        x, P = u.x, u.P
-        out[0:11] = x[:11]
-        for j, name in enumerate(core.PARAMETER_NAMES):
-            i = u.index.get(name)
-            if i is None:                       # known parameter: nominal, no spread
-                out[11 + j] = u.nominal[name]
-                out[29 + j] = 0.0
-                continue
-            v = x[i]
-            sd = math.sqrt(max(P[i, i], 0.0))
-            if name == "alpha":
-                val = 1.0 / (1.0 + math.exp(-v))
-                out[29 + j] = val * (1.0 - val) * sd
-            else:
-                val = u.nominal[name] * math.exp(v)
-                out[29 + j] = val * sd
-            out[11 + j] = val
-        for j in range(11):
-            out[18 + j] = math.sqrt(max(P[j, j], 0.0))
-        z = u.z_pseudo
-        if z is not None and u.n_z and math.isfinite(float(z.sum())):
-            out[36:39] = z
-        else:
-            out[36:39] = 0.0
-        out[39] = u.nis
-        self.health = int(u.health)
+        self._ukf.outputs(self._out)
+        h = int(self._ukf.health)
+        self.health = h
+        if h:
+            self.health_steps += 1
+            self.health_seen |= h
 
     def step(self, current_time, step_size):
         acc = self._acc
