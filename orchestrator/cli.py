@@ -35,6 +35,13 @@ def _scenario(args):
     extra = {k: getattr(args, k) for k in ("gains", "observer") if getattr(args, k, None)}
     if getattr(args, "noise", None) is not None:
         extra["noise_rms"] = args.noise
+    if str(extra.get("gains", "")).endswith(".json"):
+        from .tune import load_tuned_gains
+        extra["custom_gains"] = load_tuned_gains(Path(extra["gains"]))
+        extra["gains"] = "tuned"
+    for k in ("force_limit", "stroke_limit"):
+        if getattr(args, k, None) is not None:
+            extra[k] = getattr(args, k)
     return Scenario(record=record, pga=args.pga, duration=args.duration, step=args.step,
                     sets=parse_sets(getattr(args, "set", None)), **extra)
 
@@ -76,6 +83,31 @@ def cmd_identify(args) -> int:
     return 0
 
 
+def cmd_tune(args) -> int:
+    from .tune import tune
+    scenario = _scenario(args)
+    out = Path(args.out) if args.out else Path("results") / scenario.name / "tune"
+    report = tune(scenario, args.force_limit, args.stroke_limit, args.tune_duration,
+                  args.max_evaluations, out, confirm=not args.no_confirm, fmu_dir=Path(args.fmus),
+                  progress=not args.quiet)
+    b = report["best"]
+    if b is None:
+        print("no admissible gains found")
+        return 1
+    g = b["gains"]
+    print(f"best gains ({report['evaluations']} runs, {report['search_wall_s']:.0f} s): "
+          f"C_c = {g['C_c']:.4g}, a = {g['a']:.4g}, b = {g['b']:.4g}, w1 = {g['w1']:.4g}, "
+          f"w2 = {g['w2']:.4g}; J = {b['J']:.4f} (true states, first {args.tune_duration:g} s), "
+          f"peak force {b['peak_force_N'] / 1e3:.0f} kN, peak stroke {b['peak_stroke_m']:.3f} m")
+    if "confirmation" in report:
+        from .scenario import print_summary
+        print("confirmed through the FMUs with the UKF over the whole run:")
+        m = json.loads((Path(report["confirmation"]["folder"]) / "metrics.json").read_text())
+        print_summary(m)
+    print(f"written to {out}/tune.json (run with --gains {out}/tune.json)")
+    return 0
+
+
 def cmd_bench(args) -> int:
     from .bench import main_json, run_bench
     report = run_bench(args.record, args.duration, args.step, args.observer, Path(args.fmus))
@@ -114,9 +146,11 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--strategies", default="none,tmd,amd",
                    help="comma list of none, tmd, amd (MRSMC with the UKF), amd-oracle "
                         "(MRSMC fed the true states and parameters)")
-    p.add_argument("--gains", default="default", choices=["default", "paper"],
-                   help="MRSMC gain set: default (stable, b < 0) or paper (as printed: "
-                        "refused, then run with allow_unstable to show the divergence)")
+    p.add_argument("--gains", default="default",
+                   help="MRSMC gains: default (stable, b < 0), paper (as printed: refused, then "
+                        "run with allow_unstable to show the divergence) or a tune.json")
+    p.add_argument("--force-limit", type=float, default=None, help="actuator force limit (N)")
+    p.add_argument("--stroke-limit", type=float, default=None, help="damper stroke limit (m)")
     p.add_argument("--observer", default="modified", choices=["modified", "acceleration"],
                    help="estimator in the amd loop (default: the paper's modified UKF)")
     p.add_argument("--noise", type=float, default=0.05,
@@ -146,6 +180,25 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--no-figures", action="store_true")
     p.set_defaults(func=cmd_identify)
+
+    p = sub.add_parser("tune", help="search MRSMC gains under force and stroke limits")
+    _add_record_options(p)
+    p.add_argument("--force-limit", type=float, default=1.0e6,
+                   help="actuator force limit in N (default 1e6, about 10 %% of the weight)")
+    p.add_argument("--stroke-limit", type=float, default=0.6,
+                   help="damper stroke limit in m (default 0.6, about twice the TMD's)")
+    p.add_argument("--tune-duration", type=float, default=30.0,
+                   help="seconds of the record used by the search (default 30: the strong motion)")
+    p.add_argument("--max-evaluations", type=int, default=80)
+    p.add_argument("--gains", default="default", help="starting gain set or tune.json")
+    p.add_argument("--observer", default="modified", choices=["modified", "acceleration"])
+    p.add_argument("--noise", type=float, default=0.05)
+    p.add_argument("--set", action="append", metavar="NAME=VALUE")
+    p.add_argument("--no-confirm", action="store_true", help="skip the confirmation through the FMUs")
+    p.add_argument("--out", default=None)
+    p.add_argument("--fmus", default=str(build.DEFAULT_OUT))
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_tune)
 
     p = sub.add_parser("bench", help="time the three-FMU loop against the in-process loop")
     p.add_argument("--record", default="elcentro")

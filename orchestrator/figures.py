@@ -121,7 +121,7 @@ def identification_figures(runs: dict, out: Path) -> list[Path]:
 
 
 _STYLE = {"none": dict(color="0.55", lw=0.9), "tmd": dict(color="tab:blue", lw=0.9),
-          "amd": dict(color="tab:red", lw=0.9), "amd-oracle": dict(color="tab:green", lw=0.8)}
+          "amd": dict(color="tab:red", lw=0.9), "amd-oracle": dict(color="tab:green", lw=0.8, ls="--")}
 
 
 def control_figures(results: dict, out: Path) -> list[Path]:

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from amdcosim_physics import GAIN_SETS, MRSMC, PlantModel, UnstableGainsError, paper_structure
+from amdcosim_physics import (GAIN_SETS, MRSMC, GainSet, PlantModel, UnstableGainsError,
+                              paper_structure)
 
 from . import build
 from .fmi_host import Component, SystemStructureError
@@ -38,6 +39,18 @@ class Scenario:
     gains: str = "default"
     observer: str = "modified"
     noise_rms: float = 0.05
+    custom_gains: GainSet | None = None      # e.g. from `amd-cosim tune` (gains = "tuned")
+    force_limit: float = 0.0                 # N, 0: unlimited (the paper's case)
+    stroke_limit: float = 0.0                # m, 0: unlimited
+
+    @property
+    def gain_values(self) -> GainSet:
+        if self.custom_gains is not None:
+            return self.custom_gains
+        if self.gains not in GAIN_SETS:
+            raise SystemStructureError(f"--gains {self.gains!r}: expected {', '.join(GAIN_SETS)} "
+                                       "or a tune.json file")
+        return GAIN_SETS[self.gains]
 
     @property
     def name(self) -> str:
@@ -165,7 +178,7 @@ modal_summary = plant_summary
 
 
 def start_values(scenario: Scenario, strategy: str, allow_unstable: bool) -> dict[str, dict]:
-    gains = GAIN_SETS[scenario.gains]
+    gains = scenario.gain_values
     config = STRATEGIES[strategy]
     out = {"plant": {"noise_rms": scenario.noise_rms, **scenario.sets.get("plant", {}),
                      "configuration": config},
@@ -173,6 +186,7 @@ def start_values(scenario: Scenario, strategy: str, allow_unstable: bool) -> dic
                          "configuration": config, **scenario.sets.get("estimator", {})},
            "controller": {"C_c": gains.C_c, "a": gains.a, "b": gains.b, "w1": gains.w1,
                           "w2": gains.w2, "D": gains.D, "sharpness": gains.sharpness,
+                          "force_limit": scenario.force_limit, "stroke_limit": scenario.stroke_limit,
                           "allow_unstable": allow_unstable, **scenario.sets.get("controller", {})}}
     return out
 
@@ -228,7 +242,7 @@ def gain_diagnosis(scenario: Scenario, fmus: dict) -> dict:
     """Why the chosen gains would be refused (eigenvalues of the zero dynamics)."""
     plant_sets = scenario.sets.get("controller", {})
     model = PlantModel.build(paper_structure(), configuration="amd")
-    gains = GAIN_SETS[scenario.gains]
+    gains = scenario.gain_values
     try:
         ctrl = MRSMC(model, gains)
         return {"stable": True, "effective_top_mass_kg": ctrl.m_eff,
@@ -249,8 +263,7 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path,
         if s not in STRATEGIES:
             raise SystemStructureError(
                 f"--strategies: unknown strategy {s!r}; available: {', '.join(STRATEGIES)}")
-    if scenario.gains not in GAIN_SETS:
-        raise SystemStructureError(f"--gains {scenario.gains!r}: expected {', '.join(GAIN_SETS)}")
+    scenario.gain_values    # validates the gain-set name
     fmus = build.ensure_built(fmu_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     a_g = scenario.ground_acceleration()
@@ -260,7 +273,9 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path,
                      "record_dt_s": scenario.record.dt, "record_pga_m_s2": scenario.record.pga,
                      "pga_m_s2": scenario.pga, "duration_s": scenario.duration,
                      "step_s": scenario.step, "sets": scenario.sets, "gains": scenario.gains,
-                     "gain_values": GAIN_SETS[scenario.gains].__dict__,
+                     "gain_values": scenario.gain_values.__dict__,
+                     "force_limit_N": scenario.force_limit or None,
+                     "stroke_limit_m": scenario.stroke_limit or None,
                      "observer": scenario.observer, "noise_rms_m_s2": scenario.noise_rms,
                      "one_step_delay": "U computed at step k acts on the plant over step k+1"},
         "modal": {k: summary[k] for k in ("omega_rad_s", "frequency_hz", "amd")},
