@@ -33,6 +33,8 @@ class FmuSource:
     name: str          # FMU file stem: build/fmus/<name>.fmu
     folder: str        # folder under fmus/
     module: str        # slave module (file fmus/<folder>/<module>.py)
+    physics: bool = True       # carries a private copy of the physics core
+    records: bool = False      # carries the record readers and the embedded record
 
     @property
     def fmi_module(self) -> str:
@@ -47,6 +49,8 @@ FMUS = {
     "plant": FmuSource("plant", "plant", "amd_plant"),
     "estimator": FmuSource("estimator", "estimator", "amd_estimator"),
     "controller": FmuSource("controller", "controller", "amd_controller"),
+    "ground_motion": FmuSource("ground_motion", "ground_motion", "amd_ground_motion",
+                               physics=False, records=True),
 }
 
 
@@ -64,10 +68,21 @@ def _stage(src: FmuSource, staging: Path) -> tuple[Path, list[Path]]:
     shutil.copy2(root / src.folder / f"{src.module}.py", script)
     fmi = staging / f"{src.fmi_module}.py"
     shutil.copy2(root / "common" / "amd_fmi.py", fmi)
-    physics = staging / src.physics_package
-    shutil.copytree(Path(amdcosim_physics.__file__).parent, physics,
-                    ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
-    return script, [fmi, physics]
+    extra = [fmi]
+    if src.physics:
+        physics = staging / src.physics_package
+        shutil.copytree(Path(amdcosim_physics.__file__).parent, physics,
+                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        extra.append(physics)
+    if src.records:
+        from . import records
+        module = staging / f"{src.module}_records.py"
+        shutil.copy2(Path(records.__file__), module)
+        folder = staging / "records"
+        folder.mkdir()
+        shutil.copy2(records.elcentro_peer().source, folder)
+        extra += [module, folder]
+    return script, extra
 
 
 def build_one(name: str, out: Path | str = DEFAULT_OUT) -> Path:
@@ -104,10 +119,11 @@ def build_all(out: Path | str = DEFAULT_OUT, names=None, quiet: bool = False) ->
 def ensure_built(out: Path | str = DEFAULT_OUT, names=None) -> dict[str, Path]:
     """Build the FMUs that are missing or older than their sources."""
     names = list(names or FMUS)
+    from . import records
     newest_source = max(
-        f.stat().st_mtime
-        for folder in (fmu_sources_root(), Path(amdcosim_physics.__file__).parent)
-        for f in folder.rglob("*.py"))
+        [f.stat().st_mtime
+         for folder in (fmu_sources_root(), Path(amdcosim_physics.__file__).parent)
+         for f in folder.rglob("*.py")] + [Path(records.__file__).stat().st_mtime])
     stale = [n for n in names
              if not fmu_path(n, out).exists() or fmu_path(n, out).stat().st_mtime < newest_source]
     if stale:

@@ -17,7 +17,7 @@ from .fmi_host import Component, SystemStructureError
 from .master import Master, MasterError, Results
 from .records import GroundMotion
 from .system import (CONTROLLER_RECORD, ESTIMATOR_RECORD, PLANT_RECORD,  # noqa: F401 (re-export)
-                     STRATEGY_CONFIGURATION, signals, system_for)
+                     STRATEGY_CONFIGURATION, bindings, signals, system_for)
 
 STRATEGIES = STRATEGY_CONFIGURATION
 #: Table 3 of the paper: story -> (peak AMD/TMD, peak AMD/none, L2 AMD/TMD, L2 AMD/none);
@@ -177,13 +177,20 @@ def plant_summary(fmu: Path, sets: dict[str, str]) -> dict:
 modal_summary = plant_summary
 
 
-def start_values(scenario: Scenario, strategy: str, allow_unstable: bool) -> dict[str, dict]:
+def start_values(scenario: Scenario, strategy: str, allow_unstable: bool,
+                 scheme: str = "gauss-seidel") -> dict[str, dict]:
+    """The SSD's parameter bindings, then the scenario's choices, then ``--set``."""
     gains = scenario.gain_values
     config = STRATEGIES[strategy]
-    out = {"plant": {"noise_rms": scenario.noise_rms, **scenario.sets.get("plant", {}),
-                     "configuration": config},
-           "estimator": {"noise_rms": scenario.noise_rms, "observer": scenario.observer,
-                         "configuration": config, **scenario.sets.get("estimator", {})},
+    base = bindings()
+    out = {"plant": {**base.get("plant", {}), "noise_rms": scenario.noise_rms,
+                     **scenario.sets.get("plant", {}), "configuration": config},
+           "estimator": {**base.get("estimator", {}), "noise_rms": scenario.noise_rms,
+                         "observer": scenario.observer, "configuration": config,
+                         "measurement_timing": "end" if scheme == "gauss-seidel" else "start",
+                         **scenario.sets.get("estimator", {})},
+           "ground_motion": {**base.get("ground_motion", {}), "pga": scenario.pga,
+                             **scenario.sets.get("ground_motion", {})},
            "controller": {"C_c": gains.C_c, "a": gains.a, "b": gains.b, "w1": gains.w1,
                           "w2": gains.w2, "D": gains.D, "sharpness": gains.sharpness,
                           "force_limit": scenario.force_limit, "stroke_limit": scenario.stroke_limit,
@@ -265,6 +272,8 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path,
                 f"--strategies: unknown strategy {s!r}; available: {', '.join(STRATEGIES)}")
     scenario.gain_values    # validates the gain-set name
     fmus = build.ensure_built(fmu_dir)
+    from .ssp import read_ssd, validate
+    validate(read_ssd(), fmus)          # the wiring, checked before anything runs
     out_dir.mkdir(parents=True, exist_ok=True)
     a_g = scenario.ground_acceleration()
     summary = plant_summary(fmus["plant"], scenario.sets.get("plant", {}))

@@ -71,34 +71,58 @@ class System:
     final: dict[str, list[str]] = field(default_factory=dict)   # read once, after the last step
 
 
-def system_for(strategy: str) -> System:
-    """The wiring of one strategy."""
+def system_for(strategy: str, ssd=None, ground_motion_fmu: bool = False) -> System:
+    """The wiring of one strategy, read from ``system.ssd``.
+
+    ``amd`` is the SSD's system. Unless ``ground_motion_fmu``, the orchestrator
+    feeds a_g itself in place of the ground-motion component (bit for bit the
+    same values, one FMU fewer per step). ``none`` and ``tmd`` keep the plant
+    (and the ground motion); ``amd-oracle`` connects the plant's true states to
+    the controller inputs of the same names without the ``est_`` prefix.
+    """
+    from .ssp import read_ssd
+    desc = read_ssd() if ssd is None else ssd
+    gm = [c.name for c in desc.components if c.fmu == "ground_motion"]
+    keep_gm = ground_motion_fmu and bool(gm)
+
+    def wiring(names):
+        inst = [(c.name, c.fmu) for c in desc.components
+                if c.name in names and (keep_gm or c.name not in gm)]
+        conns, ext = [], {}
+        for src, dst in desc.connections:
+            si, di = src.split(".")[0], dst.split(".")[0]
+            if si in names and di in names:
+                if si in gm and not keep_gm:
+                    ext[dst] = "a_g"
+                else:
+                    conns.append((src, dst))
+        return inst, conns, ext
+
     if strategy in ("none", "tmd"):
-        return System([("plant", "plant")], [], {"plant.a_g": "a_g"}, {"plant.U"},
-                      {"plant": PLANT_RECORD})
+        inst, conns, ext = wiring({"plant", *gm})
+        return System(inst, conns, ext, {"plant.U"}, {"plant": PLANT_RECORD})
     if strategy == "amd":
-        conns = list(MEASUREMENTS)
-        conns += [(f"estimator.{n}", f"controller.{n}")
-                  for n in CONTROLLER_STATE_INPUTS + CONTROLLER_PARAMETER_INPUTS]
-        conns += [("controller.U", "plant.U"), ("controller.U", "estimator.U")]
-        return System([("plant", "plant"), ("estimator", "estimator"),
-                       ("controller", "controller")], conns,
-                      {"plant.a_g": "a_g", "estimator.a_g": "a_g", "controller.a_g": "a_g"},
-                      set(),
+        inst, conns, ext = wiring({c.name for c in desc.components})
+        return System(inst, conns, ext, set(),
                       {"plant": PLANT_LOOP_RECORD, "estimator": ESTIMATOR_LOOP_RECORD,
                        "controller": CONTROLLER_RECORD},
                       {"plant": PLANT_FINAL, "estimator": ESTIMATOR_FINAL,
                        "controller": CONTROLLER_FINAL})
     if strategy == "amd-oracle":
-        # the controller is fed the plant's true states and parameters
-        conns = [(f"plant.{n[4:]}", f"controller.{n}") for n in CONTROLLER_STATE_INPUTS]
-        conns += [("controller.U", "plant.U")]
-        return System([("plant", "plant"), ("controller", "controller")], conns,
-                      {"plant.a_g": "a_g", "controller.a_g": "a_g",
-                       "controller.est_k_3": "true_k_3", "controller.est_alpha": "true_alpha"},
-                      set(), {"plant": PLANT_LOOP_RECORD, "controller": CONTROLLER_RECORD},
+        inst, conns, ext = wiring({"plant", "controller", *gm})
+        conns += [(f"plant.{n[4:]}", f"controller.{n}") for n in CONTROLLER_STATE_INPUTS]
+        ext.update({"controller.est_k_3": "true_k_3", "controller.est_alpha": "true_alpha"})
+        return System(inst, conns, ext, set(),
+                      {"plant": PLANT_LOOP_RECORD, "controller": CONTROLLER_RECORD},
                       {"plant": PLANT_FINAL, "controller": CONTROLLER_FINAL})
     raise ValueError(f"unknown strategy {strategy!r}; available: {', '.join(STRATEGY_CONFIGURATION)}")
+
+
+def bindings(ssd=None) -> dict[str, dict]:
+    """Parameter bindings of the SSD, per component: the base of every run's start values."""
+    from .ssp import read_ssd
+    desc = read_ssd() if ssd is None else ssd
+    return {c.name: dict(c.parameters) for c in desc.components}
 
 
 def signals(a_g: np.ndarray, true_parameters: dict) -> dict[str, np.ndarray]:
