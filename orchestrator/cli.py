@@ -108,6 +108,25 @@ def cmd_tune(args) -> int:
     return 0
 
 
+def cmd_export_ssp(args) -> int:
+    from .ssp import export_ssp
+    fmus = build.ensure_built(Path(args.fmus))
+    path = export_ssp(Path(args.out), fmus)
+    print(f"wrote {path}: SystemStructure.ssd and {len(fmus)} FMUs")
+    return 0
+
+
+def cmd_crosscheck(args) -> int:
+    from .crosscheck import crosscheck
+    if args.record != "elcentro" or args.pga != 4.9:
+        print("note: the crosscheck runs the system of system.ssd (its record and pga bindings)",
+              file=sys.stderr)
+    masters = [m.strip() for m in args.masters.split(",")] if args.masters else None
+    crosscheck(args.duration, args.step, Path(args.out), Path(args.fmus), masters)
+    print(f"written to {args.out}/crosscheck.json")
+    return 0
+
+
 def cmd_bench(args) -> int:
     from .bench import main_json, run_bench
     report = run_bench(args.record, args.duration, args.step, args.observer, Path(args.fmus))
@@ -199,6 +218,21 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--fmus", default=str(build.DEFAULT_OUT))
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_tune)
+
+    p = sub.add_parser("export-ssp", help="write the .ssp archive: system.ssd and the four FMUs")
+    p.add_argument("--out", default=str(Path("build") / "amd_system.ssp"))
+    p.add_argument("--fmus", default=str(build.DEFAULT_OUT))
+    p.set_defaults(func=cmd_export_ssp)
+
+    p = sub.add_parser("crosscheck", help="run the SSP system in the orchestrator, fmpy and libcosim")
+    _add_record_options(p)
+    p.set_defaults(duration=10.0)
+    p.add_argument("--masters", default=None,
+                   help="comma list of orchestrator-jacobi, orchestrator-gauss-seidel, fmpy-ssp, "
+                        "libcosim (default: all; the first is the reference)")
+    p.add_argument("--out", default=str(Path("results") / "crosscheck"))
+    p.add_argument("--fmus", default=str(build.DEFAULT_OUT))
+    p.set_defaults(func=cmd_crosscheck)
 
     p = sub.add_parser("bench", help="time the three-FMU loop against the in-process loop")
     p.add_argument("--record", default="elcentro")
