@@ -95,7 +95,8 @@ def build_one(name: str, out: Path | str = DEFAULT_OUT) -> Path:
     with tempfile.TemporaryDirectory(prefix=f"amdcosim_{name}_") as tmp:
         script, project_files = _stage(src, Path(tmp))
         dest = fmu_path(name, out)
-        FmuBuilder.build_FMU(script, dest=dest, project_files=project_files)
+        FmuBuilder.build_FMU(script, dest=dest, project_files=project_files,
+                             canGetAndSetFMUstate=True, canSerializeFMUstate=True)
     return dest
 
 

@@ -17,8 +17,10 @@ way for every master:
   to its ``set_value`` (the SSD binds ``configuration``, ``observer`` and
   ``measurement_timing``).
 
-Alignment: the orchestrator's row k and libcosim's step k hold the outputs
-after k steps; fmpy's row j (labelled t_j) holds the outputs after j + 1 steps.
+Alignment: the orchestrator's row k and libcosim's sample k hold the outputs
+after k steps (libcosim's time-series observer samples t_0 .. t_(n-1)); fmpy's
+row j (labelled t_j) holds the outputs after j + 1 steps. Samples are compared
+from the first step on, over the length all masters have.
 """
 from __future__ import annotations
 

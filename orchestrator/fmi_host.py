@@ -98,6 +98,10 @@ class Component:
         self._call("fmi2Instantiate", self.slave.instantiate, callbacks=self._callbacks,
                    loggingOn=True)
         self._in_vr = self._out_vr = None
+        self._n_in = self._n_out = self._n_int = 0
+        self._merge = None
+        self._set_real, self._get_real = self._raw("fmi2SetReal"), self._raw("fmi2GetReal")
+        self._get_integer, self._do_step = self._raw("fmi2GetInteger"), self._raw("fmi2DoStep")
 
     # -- checked calls ------------------------------------------------------
     def _call(self, function: str, fn, *args, **kwargs):
@@ -199,8 +203,6 @@ class Component:
             *[self.variable(n).valueReference for n in ints])
         self._int_val = (fmi2Integer * len(ints))()
         self._n_in, self._n_out, self._n_int = len(inputs), len(reals), len(ints)
-        self._set_real, self._get_real = self._raw("fmi2SetReal"), self._raw("fmi2GetReal")
-        self._get_integer, self._do_step = self._raw("fmi2GetInteger"), self._raw("fmi2DoStep")
         in_view = np.ctypeslib.as_array(self._in_val) if inputs else np.zeros(0)
         if not ints:
             self._merge = None
@@ -241,6 +243,23 @@ class Component:
     def do_step(self, t: float, h: float) -> None:
         self._time = t
         self._check("fmi2DoStep", self._do_step(self.slave.component, t, h, 1))
+
+    # -- FMU state ---------------------------------------------------------------
+    def get_state(self):
+        return self._call("fmi2GetFMUstate", self.slave.getFMUstate)
+
+    def set_state(self, state) -> None:
+        self._call("fmi2SetFMUstate", self.slave.setFMUstate, state)
+
+    def serialize_state(self, state) -> bytes:
+        return bytes(self._call("fmi2SerializeFMUstate", self.slave.serializeFMUstate, state))
+
+    def deserialize_state(self, data: bytes):
+        return self._call("fmi2DeSerializeFMUstate", self.slave.deSerializeFMUstate, data)
+
+    def set_reals(self, names: list[str], values) -> None:
+        vrs = [self.variable(n).valueReference for n in names]
+        self._call("fmi2SetReal", self.slave.setReal, vrs, [float(v) for v in values])
 
     def terminate(self) -> None:
         """fmi2Terminate; the instance is deliberately not freed (module docstring)."""

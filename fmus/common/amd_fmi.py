@@ -23,9 +23,11 @@ modules import :class:`AmdSlave` under the name ``Fmi2Slave``.
 """
 from __future__ import annotations
 
+import copy
 import hashlib
 import importlib
 import os
+import pickle
 import shutil
 import sys
 import tempfile
@@ -183,6 +185,33 @@ class AmdSlave(_PythonFmuSlave):
             for i in sorted(initial_unknowns):
                 SubElement(iu, "Unknown", index=str(i))
         return root
+
+    # -- FMU state (fmi2GetFMUstate / fmi2SetFMUstate / serialisation) -----------
+    #: attributes holding the model's internal state (the simulator, the filter with
+    #: its covariance, the reference model, counters); subclasses list theirs
+    state_attributes: tuple[str, ...] = ()
+
+    def _get_fmu_state(self):
+        ports = {v.name: v.getter() for v in self.vars.values() if v.setter is not None}
+        internal = {name: getattr(self, name) for name in self.state_attributes + ("_failure",)}
+        # one deepcopy, so that aliases inside the internal state stay aliases
+        return copy.deepcopy({"ports": ports, "internal": internal})
+
+    def _set_fmu_state(self, state):
+        state = copy.deepcopy(state)       # the host may restore the same state again
+        by_name = {v.name: v for v in self.vars.values()}
+        for name, value in state["ports"].items():
+            by_name[name].setter(value)
+        for name, value in state["internal"].items():
+            setattr(self, name, value)
+
+    @staticmethod
+    def _fmu_state_to_bytes(state) -> bytes:
+        return pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+
+    @staticmethod
+    def _fmu_state_from_bytes(data: bytes):
+        return pickle.loads(data)
 
     # -- life cycle --------------------------------------------------------
     def initialize(self) -> None:  # pragma: no cover - overridden

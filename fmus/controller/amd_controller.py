@@ -50,6 +50,7 @@ class AmdController(Fmi2Slave):
                    "reference model: the structure with the passive TMD")
     license = "MIT"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=100.0, step_size=0.001)
+    state_attributes = ("_ctrl", "_out", "_x", "saturation", "saturated_steps", "_derived")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

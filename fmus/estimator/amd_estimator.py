@@ -69,6 +69,7 @@ class AmdEstimator(Fmi2Slave):
                    "the states and k_1..k_3, alpha, A, beta, gamma of the Bouc-Wen frame")
     license = "MIT"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=100.0, step_size=0.001)
+    state_attributes = ("_ukf", "_first", "_previous_inputs", "_out", "_acc", "health", "health_steps", "health_seen")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

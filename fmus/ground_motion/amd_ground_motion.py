@@ -34,6 +34,7 @@ class AmdGroundMotion(Fmi2Slave):
                    "PEER RSN6 or a file), scaled to a target peak ground acceleration")
     license = "MIT"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=100.0, step_size=0.001)
+    state_attributes = ("_motion", "_time", "_acc", "_delay", "_k", "_h", "_a", "_derived")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

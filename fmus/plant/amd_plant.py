@@ -76,6 +76,7 @@ class AmdPlant(Fmi2Slave):
                    "(none, locked, tmd or amd), driven by a_g and the actuator force U")
     license = "MIT"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=100.0, step_size=0.001)
+    state_attributes = ("_sim", "_response", "_derived")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

@@ -1,0 +1,173 @@
+"""Interoperability: the SSD, FMU state, module isolation, other masters and hosts."""
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy.validation import validate_fmu
+
+from amd_cosim.fmi_host import Component, SystemStructureError
+from amd_cosim.ssp import SSD_PATH, read_ssd, validate
+from amd_cosim.system import system_for
+
+FMUS = ("plant", "estimator", "controller", "ground_motion")
+
+
+def fmus_of(fmu_dir):
+    return {n: fmu_dir / f"{n}.fmu" for n in FMUS}
+
+
+def test_every_fmu_validates(fmu_dir):
+    for n in FMUS:
+        assert validate_fmu(str(fmu_dir / f"{n}.fmu")) == [], n
+
+
+def test_the_ssd_is_valid_and_drives_the_wiring(fmu_dir):
+    desc = read_ssd()
+    validate(desc, fmus_of(fmu_dir))
+    assert [c.name for c in desc.components] == ["plant", "estimator", "controller", "ground_motion"]
+    amd = system_for("amd", desc, ground_motion_fmu=True)
+    assert set(amd.connections) == set(desc.connections)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (('endConnector="est_k_3"', 'endConnector="est_k_9"'), "not an input connector"),
+    (('<ssd:Connector name="U" kind="output"><ssc:Real unit="N"/>',
+      '<ssd:Connector name="U" kind="input"><ssc:Real unit="N"/>'), "the SSD says input"),
+    (('<ssd:Connection startElement="controller" startConnector="U" endElement="plant" endConnector="U"/>', ''),
+     "input plant.U is not connected"),
+    (('<ssv:Parameter name="observer">', '<ssv:Parameter name="observr">'), "'observr'"),
+])
+def test_structure_errors_are_refused_before_the_run(fmu_dir, tmp_path, edit, message):
+    text = SSD_PATH.read_text()
+    assert edit[0] in text
+    bad = tmp_path / "system.ssd"
+    bad.write_text(text.replace(edit[0], edit[1], 1))
+    with pytest.raises(SystemStructureError, match=message):
+        validate(read_ssd(bad), fmus_of(fmu_dir))
+
+
+def _gauss_seidel(comps, sysdef, k0, k1, h, record):
+    """A plain Gauss-Seidel loop over named values (no buffers to restore)."""
+    out = []
+    by = {c.name: c for c in comps}
+    for k in range(k0, k1):
+        for c in comps:
+            ins = [(d.split(".")[1], s) for s, d in sysdef.connections if d.startswith(c.name + ".")]
+            if ins:
+                c.set_reals([n for n, _ in ins],
+                            [by[s.split(".")[0]].get([s.split(".")[1]])[0] for _, s in ins])
+            c.do_step(k * h, h)
+        out.append([by[r.split(".")[0]].get([r.split(".")[1]])[0] for r in record])
+    return np.array(out)
+
+
+def test_saved_state_restores_every_fmu_bit_for_bit(fmu_dir):
+    sysdef = system_for("amd", read_ssd(), ground_motion_fmu=True)
+    order = ["plant", "estimator", "controller", "ground_motion"]
+    comps = [Component(fmu_dir / f"{n}.fmu", n) for n in order]
+    desc = read_ssd()
+    for c in comps:
+        p = dict(desc.component(c.name).parameters)
+        if c.name == "estimator":
+            p["measurement_timing"] = "end"
+        c.set_start_values(p)
+        c.initialize(0.0)
+    record = ["plant.interstory_drift_3", "plant.damper_stroke", "estimator.est_k_3",
+              "estimator.std_k_3", "estimator.nis", "controller.U", "controller.reference_stroke",
+              "ground_motion.a_g"]
+    h = 0.001
+    _gauss_seidel(comps, sysdef, 0, 1500, h, record)           # to t = 1.5 s
+    states = [c.get_state() for c in comps]
+    blobs = [c.serialize_state(s) for c, s in zip(comps, states)]
+    first = _gauss_seidel(comps, sysdef, 1500, 3000, h, record)
+    for c, s in zip(comps, states):
+        c.set_state(s)
+    again = _gauss_seidel(comps, sysdef, 1500, 3000, h, record)
+    np.testing.assert_array_equal(first, again)
+    for c, b in zip(comps, blobs):                              # serialised states, too
+        c.set_state(c.deserialize_state(b))
+    third = _gauss_seidel(comps, sysdef, 1500, 3000, h, record)
+    np.testing.assert_array_equal(first, third)
+    assert np.max(np.abs(first[:, 0])) > 0.01                  # the building really moved
+
+
+def test_fmus_and_instances_keep_their_own_modules(fmu_dir):
+    """Four FMUs and two plant instances in one process; each FMU imports only its
+    private copies of the core and the FMI support."""
+    p1 = Component(fmu_dir / "plant.fmu", "plant_a")
+    p2 = Component(fmu_dir / "plant.fmu", "plant_b")
+    others = [Component(fmu_dir / f"{n}.fmu", n) for n in ("estimator", "controller", "ground_motion")]
+    p1.set_start_values({"k_1": 5e7})
+    for c in (p1, p2, *others):
+        c.initialize(0.0)
+    assert p1.get(["omega_1"])[0] != p2.get(["omega_1"])[0]        # no shared instance state
+    mods = sys.modules
+    for name in ("amd_plant", "amd_estimator", "amd_controller", "amd_ground_motion"):
+        assert name in mods, name
+        assert f"{name}_fmi" in mods
+    cores = [mods[f"{n}_physics"] for n in ("amd_plant", "amd_estimator", "amd_controller")]
+    assert len({id(m) for m in cores}) == 3
+    assert len({Path(m.__file__).parent for m in cores}) == 3
+    # each FMU's module sees its own core, not another's
+    assert mods["amd_plant"].core is mods["amd_plant_physics"]
+    assert mods["amd_estimator"].core is mods["amd_estimator_physics"]
+    assert mods["amd_controller"].core is mods["amd_controller_physics"]
+
+
+def test_crosscheck_masters_agree_under_the_same_scheme(fmu_dir, tmp_path):
+    """orchestrator (Jacobi), fmpy's SSP runner and libcosim on the same .ssp."""
+    pytest.importorskip("libcosimpy")
+    from amd_cosim.crosscheck import crosscheck
+    report = crosscheck(duration=1.0, out_dir=tmp_path, fmu_dir=fmu_dir)
+    rows = {r["master"]: r for r in report["rows"]}
+    for m in ("fmpy-ssp", "libcosim"):
+        assert rows[m]["worst"] < 1e-9, (m, rows[m]["max_relative_difference"])
+        # libcosim's time-series observer samples the start of each step: t_0 .. t_(n-1)
+        assert rows[m]["samples"] >= 1000
+    gs = rows["orchestrator-gauss-seidel"]["worst"]
+    assert 1e-6 < gs < 0.5          # a different scheme: a visible, bounded difference
+
+
+def _python_runtime():
+    import sysconfig
+    lib = Path(sysconfig.get_config_var("LIBDIR")) / sysconfig.get_config_var("INSTSONAME")
+    if not lib.exists():
+        pytest.skip(f"no shared Python runtime at {lib}")
+    return lib
+
+
+def test_a_c_host_loads_the_plant_fmu(fmu_dir, tmp_path):
+    """A non-Python host: gcc builds a minimal FMI 2 host; libpython is preloaded and the
+    environment's site-packages are on PYTHONPATH (the README's recipe)."""
+    import shutil
+    import site
+    import sysconfig
+    import zipfile
+    from fmpy import read_model_description
+    if shutil.which("gcc") is None:
+        pytest.skip("gcc is not installed")
+    host = tmp_path / "fmi2_host"
+    src = Path(__file__).with_name("c_host") / "fmi2_host.c"
+    subprocess.run(["gcc", "-O2", "-o", str(host), str(src), "-ldl"], check=True)
+    unzip = tmp_path / "plant"
+    zipfile.ZipFile(fmu_dir / "plant.fmu").extractall(unzip)
+    md = read_model_description(str(fmu_dir / "plant.fmu"))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    lib = unzip / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
+    env = dict(os.environ, LD_PRELOAD=str(_python_runtime()),
+               PYTHONPATH=os.pathsep.join([sysconfig.get_paths()["purelib"]] + site.getsitepackages()))
+    steps, h, a = 500, 0.001, 1.0
+    p = subprocess.run([str(host), str(lib), (unzip / "resources").as_uri(), md.guid,
+                        str(vr["a_g"]), str(a), str(vr["interstory_drift_1"]), str(steps), str(h)],
+                       capture_output=True, text=True, env=env, timeout=300, cwd=tmp_path)
+    assert p.stdout.strip(), p.stderr
+    got = float(p.stdout.strip().splitlines()[-1])
+    from amdcosim_physics import RESPONSE, PlantModel, simulate
+    want = simulate(PlantModel.build(configuration="tmd"), np.full(steps, a), h)[
+        -1, RESPONSE["interstory_drift"].start]
+    assert got == pytest.approx(want, rel=1e-12, abs=1e-15)
+    assert abs(want) > 1e-4
