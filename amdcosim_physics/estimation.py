@@ -351,6 +351,16 @@ def equivalent_parameters(p: dict, n: float, lam: float) -> dict[str, float]:
             "gamma": p["gamma"] * lam ** (n - 1)}
 
 
+def require_lapack() -> None:
+    """numba's np.linalg (Cholesky, inverse) calls SciPy's LAPACK: without SciPy the
+    compiled filter would abort the process, so refuse cleanly instead."""
+    try:
+        import scipy.linalg.cython_lapack  # noqa: F401
+    except ImportError:
+        raise ParameterError("the UKF needs SciPy at run time (numba's np.linalg uses SciPy's "
+                             "LAPACK): pip install scipy") from None
+
+
 def _logit(p):
     return math.log(p / (1.0 - p))
 
@@ -364,6 +374,7 @@ class BoucWenUKF:
     """
 
     def __init__(self, nominal: PlantModel, settings: ObserverSettings | None = None):
+        require_lapack()
         self.settings = s = (settings or ObserverSettings()).validate()
         self.model = nominal
         self.config = nominal.config

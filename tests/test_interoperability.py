@@ -171,3 +171,54 @@ def test_a_c_host_loads_the_plant_fmu(fmu_dir, tmp_path):
         -1, RESPONSE["interstory_drift"].start]
     assert got == pytest.approx(want, rel=1e-12, abs=1e-15)
     assert abs(want) > 1e-4
+
+
+def test_a_wrong_call_is_an_error_not_fatal(fmu_dir):
+    """Setting a String into a Real port: logged error, then discard, never fmi2Fatal."""
+    from amd_cosim.fmi_host import FmiCallError
+    c = Component(fmu_dir / "plant.fmu", "plant")
+    c.initialize(0.0)
+    vr = c.variable("k_1").valueReference
+    c.slave.setString([vr], ["stiff"])          # returns normally: the FMU logs the error
+    with pytest.raises(FmiCallError) as err:
+        c.do_step(0.0, 0.001)
+    assert err.value.status == "discard" and "fmi2SetString" in str(err.value)
+
+
+@pytest.fixture(scope="session")
+def runtime_venv(tmp_path_factory):
+    """A fresh virtual environment with only the FMUs' runtime needs (numpy, numba, and
+    scipy, whose LAPACK numba's np.linalg calls in the estimator) and the host (fmpy):
+    no pythonfmu, no amd-cosim."""
+    root = tmp_path_factory.mktemp("runtime_venv")
+    subprocess.run([sys.executable, "-m", "venv", str(root)], check=True)
+    py = root / "bin" / "python"
+    p = subprocess.run([str(py), "-m", "pip", "install", "-q", "numpy", "numba", "scipy", "fmpy"],
+                       capture_output=True, text=True, timeout=1200)
+    if p.returncode != 0:
+        pytest.fail(f"cannot build the runtime venv: {p.stderr[-2000:]}")
+    return root
+
+
+@pytest.mark.parametrize("name, output", [("plant", "interstory_drift_1"), ("estimator", "est_k_1"),
+                                          ("controller", "U"), ("ground_motion", "a_g")])
+def test_each_fmu_runs_alone_from_an_empty_folder_in_a_fresh_venv(fmu_dir, runtime_venv, tmp_path,
+                                                                  name, output):
+    import shutil
+    py = runtime_venv / "bin" / "python"
+    check = subprocess.run([str(py), "-c", "import pythonfmu"], capture_output=True)
+    assert check.returncode != 0          # the FMU brings its own copy
+    work = tmp_path / "empty"
+    work.mkdir()
+    shutil.copy2(fmu_dir / f"{name}.fmu", work)
+    env = dict(os.environ, AMD_COSIM_CACHE=str(tmp_path / "cache"), PYTHONPATH="")
+    cmd = [str(runtime_venv / "bin" / "fmpy"), "simulate", f"{name}.fmu", "--stop-time", "0.2",
+           "--output-interval", "0.001", "--output-file", "out.csv"]
+    p = subprocess.run(cmd, capture_output=True, text=True, cwd=work, env=env, timeout=900)
+    out = work / "out.csv"
+    assert out.exists(), p.stdout + p.stderr
+    data = np.genfromtxt(out, delimiter=",", names=True)
+    assert len(data) == 201 and np.all(np.isfinite(data[output]))
+    if name == "ground_motion":       # the embedded record's first sample, scaled to 4.9 m/s2
+        from amd_cosim.records import elcentro_peer
+        assert data["a_g"][0] == pytest.approx(elcentro_peer().scaled_to(4.9).acceleration[0])

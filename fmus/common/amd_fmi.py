@@ -134,15 +134,53 @@ class AmdSlave(_PythonFmuSlave):
             cache[key] = found
         return found
 
+    def _refuse(self, what: str, exc: Exception, n: int):
+        """A host's call with a wrong value reference or type: pythonfmu would turn the
+        exception into fmi2Fatal; instead it is logged as an error and the next step is
+        discarded with the same message."""
+        self._failure = f"{what}: {exc}"
+        self.log(f"{self.instance_name}: {self._failure}", Fmi2Status.error)
+        return [0] * n
+
     def get_real(self, vrs):
-        return [float(g()) for g in self._accessors(vrs, Real, self._getter_cache, "get")]
+        try:
+            return [float(g()) for g in self._accessors(vrs, Real, self._getter_cache, "get")]
+        except (TypeError, KeyError, ValueError) as exc:
+            return self._refuse("fmi2GetReal", exc, len(vrs))
 
     def get_integer(self, vrs):
-        return [int(g()) for g in self._accessors(vrs, Integer, self._getter_cache, "get")]
+        try:
+            return [int(g()) for g in self._accessors(vrs, Integer, self._getter_cache, "get")]
+        except (TypeError, KeyError, ValueError) as exc:
+            return self._refuse("fmi2GetInteger", exc, len(vrs))
 
     def set_real(self, vrs, values):
-        for f, v in zip(self._accessors(vrs, Real, self._setter_cache, "set"), values):
-            f(v)
+        try:
+            for f, v in zip(self._accessors(vrs, Real, self._setter_cache, "set"), values):
+                f(v)
+        except (TypeError, KeyError, ValueError) as exc:
+            self._refuse("fmi2SetReal", exc, 0)
+
+    def set_integer(self, vrs, values):
+        try:
+            for f, v in zip(self._accessors(vrs, Integer, self._setter_cache, "set"), values):
+                f(int(v))
+        except (TypeError, KeyError, ValueError) as exc:
+            self._refuse("fmi2SetInteger", exc, 0)
+
+    def set_boolean(self, vrs, values):
+        try:
+            for f, v in zip(self._accessors(vrs, Boolean, self._setter_cache, "set"), values):
+                f(bool(v))
+        except (TypeError, KeyError, ValueError) as exc:
+            self._refuse("fmi2SetBoolean", exc, 0)
+
+    def set_string(self, vrs, values):
+        try:
+            for f, v in zip(self._accessors(vrs, String, self._setter_cache, "set"), values):
+                f(str(v))
+        except (TypeError, KeyError, ValueError) as exc:
+            self._refuse("fmi2SetString", exc, 0)
 
     # -- model description --------------------------------------------------
     def to_xml(self, model_options=dict()) -> Element:
@@ -237,7 +275,7 @@ class AmdSlave(_PythonFmuSlave):
                      Fmi2Status.error)
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        if self._failure is not None:
+        if self._failure is not None:   # a refused initialisation or call
             self.log(f"{self.instance_name}: cannot step at t={current_time:.6g} s: "
                      f"{self._failure}", Fmi2Status.error)
             return False
