@@ -120,7 +120,7 @@ def test_fmus_and_instances_keep_their_own_modules(fmu_dir):
 
 def test_crosscheck_masters_agree_under_the_same_scheme(fmu_dir, tmp_path):
     """orchestrator (Jacobi), fmpy's SSP runner and libcosim on the same .ssp."""
-    pytest.importorskip("libcosimpy")
+    import libcosimpy  # noqa: F401  (a dependency of the project: must be there)
     from amd_cosim.crosscheck import crosscheck
     report = crosscheck(duration=1.0, out_dir=tmp_path, fmu_dir=fmu_dir)
     rows = {r["master"]: r for r in report["rows"]}
