@@ -31,7 +31,7 @@ objects with weights ``Wm``, ``Wc``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

@@ -7,9 +7,7 @@ and the wall time and real-time factor of the plant FMU under the fmpy
 master for the same record.
 """
 import argparse
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -39,12 +37,11 @@ def main():
         dts[k] = time.perf_counter() - t
     print(f"core step: median {np.median(dts) * 1e6:.2f} us, p99 {np.percentile(dts, 99) * 1e6:.2f} us, "
           f"total {dts.sum():.3f} s for {n} steps")
-    with tempfile.TemporaryDirectory() as tmp:
-        fmus = build.ensure_built(build.DEFAULT_OUT, ["plant"])
-        plant = Component(fmus["plant"], "plant")
-        m = Master([plant], [], external={"plant.a_g": a_g}, record={"plant": PLANT_RECORD},
-                   unconnected_ok={"plant.U"})
-        res = m.run({"plant": {"configuration": "tmd"}}, 0.001, n)
+    fmus = build.ensure_built(build.DEFAULT_OUT, ["plant"])
+    plant = Component(fmus["plant"], "plant")
+    m = Master([plant], [], external={"plant.a_g": a_g}, record={"plant": PLANT_RECORD},
+               unconnected_ok={"plant.U"})
+    res = m.run({"plant": {"configuration": "tmd"}}, 0.001, n)
     print(f"plant FMU under the fmpy master, {len(PLANT_RECORD)} outputs recorded: "
           f"{res.wall_s:.3f} s for {n} steps ({res.wall_s / n * 1e6:.1f} us/step, "
           f"real-time factor {n * 0.001 / res.wall_s:.1f}), FMI cost {res.wall_s / dts.sum():.1f}x the core")

@@ -33,7 +33,7 @@ def run_bench(record: str = "elcentro", duration: float = 100.0, step: float = 0
     fmu_wall = time.perf_counter() - t0
     model = PlantModel.build(configuration="amd")
     t0 = time.perf_counter()
-    core = closed_loop_inprocess(model, model, GAIN_SETS[sc.gains], a_g, step, sc.n_steps,
+    closed_loop_inprocess(model, model, GAIN_SETS[sc.gains], a_g, step, sc.n_steps,
                                  settings=ObserverSettings(observer=observer),
                                  noise_rms=sc.noise_rms)
     core_wall = time.perf_counter() - t0

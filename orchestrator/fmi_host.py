@@ -22,7 +22,6 @@ in 12 runs without freeing, 4 in 10 with fmpy's ``freeInstance``.
 from __future__ import annotations
 
 import atexit
-import ctypes
 import shutil
 from collections import deque
 from pathlib import Path

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import zipfile
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from xml.etree import ElementTree as ET
 

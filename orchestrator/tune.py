@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import minimize
 
-from amdcosim_physics import (GAIN_SETS, RESPONSE, GainSet, ParameterError, PlantModel,
+from amdcosim_physics import (RESPONSE, GainSet, ParameterError, PlantModel,
                               control_authority, simulate, zero_dynamics_eigenvalues)
 
 from .inprocess import closed_loop_inprocess

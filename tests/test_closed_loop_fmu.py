@@ -7,7 +7,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fmpy import read_model_description
-from fmpy.validation import validate_fmu
 
 from amd_cosim.fmi_host import Component, FmiCallError
 from amd_cosim.inprocess import closed_loop_inprocess
@@ -18,15 +17,8 @@ from amdcosim_physics import GAIN_SETS, RESPONSE, ObserverSettings, PlantModel
 EXE = str(Path(sys.executable).parent / "amd-cosim")
 
 
-def test_controller_description(fmu_dir):
-    path = str(fmu_dir / "controller.fmu")
-    assert validate_fmu(path) == []
-    md = read_model_description(path)
-    for v in md.modelVariables:
-        assert v.description and v.start is not None, v.name
-        if v.type == "Real":
-            assert v.unit, v.name
-    assert all(u.dependencies == [] for u in md.outputs)
+def test_controller_inputs_are_estimator_outputs(fmu_dir):
+    md = read_model_description(str(fmu_dir / "controller.fmu"))
     est = read_model_description(str(fmu_dir / "estimator.fmu"))
     est_out = {v.name for v in est.modelVariables if v.causality == "output"}
     ins = {v.name for v in md.modelVariables if v.causality == "input"} - {"a_g"}

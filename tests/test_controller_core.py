@@ -16,7 +16,7 @@ def test_the_law_makes_the_sliding_dynamics_exact(elcentro_490):
     g = GAIN_SETS["default"]
     ctrl = MRSMC(model, g)
     sim = PlantSimulator(model)
-    p, m_s = model.parameters(), model.structure.m[2]
+    p = model.parameters()
     U, worst = 0.0, 0.0
     for k in range(4000):
         sim.step(elcentro_490[k], U, 0.001)

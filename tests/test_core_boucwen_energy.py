@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from amdcosim_physics import (N_STATE, PlantModel, PlantSimulator, RESPONSE, paper_structure,
+from amdcosim_physics import (N_STATE, PlantModel, PlantSimulator, RESPONSE,
                               simulate, state_derivative)
 
 

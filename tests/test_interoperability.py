@@ -2,7 +2,6 @@
 import os
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -20,9 +19,22 @@ def fmus_of(fmu_dir):
     return {n: fmu_dir / f"{n}.fmu" for n in FMUS}
 
 
-def test_every_fmu_validates(fmu_dir):
-    for n in FMUS:
-        assert validate_fmu(str(fmu_dir / f"{n}.fmu")) == [], n
+@pytest.mark.parametrize("name", FMUS)
+def test_every_fmu_validates_and_describes_its_ports(fmu_dir, name):
+    """fmpy validate is clean; every port has a description and a start value, every
+    Real a unit; no output depends directly on an input (all computed in doStep)."""
+    from fmpy import read_model_description
+    path = str(fmu_dir / f"{name}.fmu")
+    assert validate_fmu(path) == []
+    md = read_model_description(path)
+    for v in md.modelVariables:
+        assert v.description, v.name
+        if v.causality in ("input", "output", "parameter", "calculatedParameter"):
+            assert v.start is not None, v.name
+        if v.type == "Real":
+            assert v.unit, v.name
+    assert md.outputs and all(u.dependencies == [] for u in md.outputs)
+    assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
 
 
 def test_the_ssd_is_valid_and_drives_the_wiring(fmu_dir):
