@@ -117,12 +117,13 @@ def cmd_export_ssp(args) -> int:
 
 
 def cmd_crosscheck(args) -> int:
-    from .crosscheck import crosscheck
-    if args.record != "elcentro" or args.pga != 4.9:
-        print("note: the crosscheck runs the system of system.ssd (its record and pga bindings)",
-              file=sys.stderr)
+    from .crosscheck import crosscheck, record_parameters
+    load_record(args.record, dt=args.record_dt, units=args.record_units,
+                layout=args.record_layout)                 # refuse a bad record here, clearly
+    rec = record_parameters(args.record, args.record_dt, args.record_units, args.record_layout,
+                            args.pga)
     masters = [m.strip() for m in args.masters.split(",")] if args.masters else None
-    crosscheck(args.duration, args.step, Path(args.out), Path(args.fmus), masters)
+    crosscheck(args.duration, args.step, Path(args.out), Path(args.fmus), masters, record=rec)
     print(f"written to {args.out}/crosscheck.json")
     return 0
 

@@ -40,8 +40,30 @@ COMPARED = ["plant.interstory_drift_1", "plant.interstory_drift_2", "plant.inter
             "estimator.est_k_3", "estimator.est_alpha"]
 
 
+_RECORD: dict = {}      # ground-motion parameters from --record etc. (set by the worker's CLI)
+
+
 def _overrides(step: float) -> dict[str, dict]:
-    return {"ground_motion": {"start_delay": step}}
+    return {"ground_motion": {"start_delay": step, **_RECORD}}
+
+
+def record_parameters(record: str, dt: float | None, units: str | None, layout: str,
+                      pga: float) -> dict:
+    """The ground-motion FMU's parameters for ``--record`` and friends."""
+    from .records import SHARED_S00E, shared_data_dir
+    out = {"pga": pga}
+    if record == "elcentro":
+        return out
+    if record == "elcentro-s00e":
+        return {**out, "record": str((shared_data_dir() / SHARED_S00E).resolve()),
+                "record_units": "cm/s2", "record_dt": 0.02, "record_layout": "values"}
+    out["record"] = str(Path(record).resolve())
+    if units:
+        out["record_units"] = units
+    if dt:
+        out["record_dt"] = dt
+    out["record_layout"] = layout
+    return out
 
 
 # ----------------------------------------------------------------- workers
@@ -126,7 +148,10 @@ def worker_libcosim(ssp: Path, duration: float, step: float) -> dict:
     for k, d in _overrides(step).items():
         for p, v in d.items():
             idx, vr = refs[f"{k}.{p}"]
-            ex.real_initial_value(idx, vr, float(v))
+            if isinstance(v, str):
+                ex.string_initial_value(idx, vr, v)
+            else:
+                ex.real_initial_value(idx, vr, float(v))
     for ref in COMPARED:
         obs.start_time_series(*refs[ref], CosimVariableType.REAL)
     t0 = time.perf_counter()
@@ -148,7 +173,8 @@ SCHEMES = {"orchestrator-jacobi": "Jacobi", "orchestrator-gauss-seidel": "Gauss-
 
 def _run_worker(name: str, ssp: Path, duration: float, step: float, out: Path) -> dict:
     cmd = [sys.executable, "-m", "amd_cosim.crosscheck", "--worker", name, "--ssp", str(ssp),
-           "--duration", str(duration), "--step", str(step), "--result", str(out)]
+           "--duration", str(duration), "--step", str(step), "--result", str(out),
+           "--record-parameters", json.dumps(_RECORD)]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if not out.exists():
         raise RuntimeError(f"crosscheck master {name} failed (exit {proc.returncode}):\n"
@@ -160,7 +186,11 @@ def _run_worker(name: str, ssp: Path, duration: float, step: float, out: Path) -
 
 
 def crosscheck(duration: float = 5.0, step: float = 0.001, out_dir: Path = Path("results/crosscheck"),
-               fmu_dir: Path = build.DEFAULT_OUT, masters=None, file=sys.stdout) -> dict:
+               fmu_dir: Path = build.DEFAULT_OUT, masters=None, file=sys.stdout,
+               record: dict | None = None) -> dict:
+    """Run the masters and compare; ``record``: ground-motion parameters (record_parameters)."""
+    _RECORD.clear()
+    _RECORD.update(record or {})
     fmus = build.ensure_built(fmu_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     ssp = export_ssp(out_dir / "amd_system.ssp", fmus)
@@ -186,7 +216,7 @@ def crosscheck(duration: float = 5.0, step: float = 0.001, out_dir: Path = Path(
         rows.append({"master": m, "scheme": SCHEMES[m], "max_relative_difference": diffs,
                      "worst": max(diffs.values()), "wall_s": r["wall_s"],
                      "samples": int(len(r["series"][COMPARED[0]]))})
-    report = {"duration_s": duration, "step_s": step, "reference": masters[0],
+    report = {"duration_s": duration, "step_s": step, "reference": masters[0], "record": dict(_RECORD),
               "ssp": str(ssp), "compared": COMPARED, "rows": rows,
               "tolerance_same_scheme": 1e-9}
     (out_dir / "crosscheck.json").write_text(json.dumps(report, indent=2))
@@ -215,7 +245,9 @@ def main(argv=None):
     ap.add_argument("--duration", type=float, required=True)
     ap.add_argument("--step", type=float, required=True)
     ap.add_argument("--result", required=True)
+    ap.add_argument("--record-parameters", default="{}")
     a = ap.parse_args(argv)
+    _RECORD.update(json.loads(a.record_parameters))
     r = WORKERS[a.worker](Path(a.ssp), a.duration, a.step)
     np.savez(a.result, meta=json.dumps({"wall_s": r["wall_s"]}), **r["series"])
 
