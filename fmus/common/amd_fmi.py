@@ -36,6 +36,7 @@ from pathlib import Path
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Fmi2Slave as _PythonFmuSlave
+from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Boolean, Integer, Real, String
 
@@ -69,6 +70,11 @@ class AmdSlave(_PythonFmuSlave):
     (called at exit of initialisation mode, after all parameters are set) and
     :meth:`step`.
     """
+
+    # model-description metadata shared by the amd-cosim FMUs (pythonfmu reads the class)
+    author = "amd-cosim developers"
+    license = "MIT"
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=100.0, step_size=0.001)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

@@ -16,7 +16,6 @@ import math
 from pathlib import Path
 
 import numpy as np
-from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
 from amd_controller_fmi import AmdSlave as Fmi2Slave
@@ -45,11 +44,8 @@ _GAINS = (
 class AmdController(Fmi2Slave):
     """MRSMC of the active mass damper with the TMD structure as reference model."""
 
-    author = "amd-cosim developers"
     description = ("Model-reference sliding-mode controller (MRSMC) of the active mass damper; "
                    "reference model: the structure with the passive TMD")
-    license = "MIT"
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=100.0, step_size=0.001)
     state_attributes = ("_ctrl", "_out", "_x", "saturation", "saturated_steps", "_derived")
 
     def __init__(self, **kwargs):

@@ -24,7 +24,6 @@ Timing (``measurement_timing``; docs/estimator.md):
 from pathlib import Path
 
 import numpy as np
-from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
 from amd_estimator_fmi import AmdSlave as Fmi2Slave
@@ -64,11 +63,8 @@ _SETTINGS = (
 class AmdEstimator(Fmi2Slave):
     """UKF state and parameter estimator of the Bouc-Wen frame with a mass damper."""
 
-    author = "amd-cosim developers"
     description = ("Modified (eq. 18 pseudo-observation) or acceleration-only UKF estimating "
                    "the states and k_1..k_3, alpha, A, beta, gamma of the Bouc-Wen frame")
-    license = "MIT"
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=100.0, step_size=0.001)
     state_attributes = ("_ukf", "_first", "_previous_inputs", "_out", "_acc", "health", "health_steps", "health_seen")
 
     def __init__(self, **kwargs):

@@ -16,7 +16,6 @@ import math
 from pathlib import Path
 
 import numpy as np
-from pythonfmu.default_experiment import DefaultExperiment
 
 from amd_ground_motion_fmi import AmdSlave as Fmi2Slave
 from amd_ground_motion_fmi import CALCULATED, OUTPUT, PARAMETER
@@ -29,11 +28,8 @@ EMBEDDED = {"elcentro": _RESOURCES / "records" / "RSN6_IMPVALL.I_I-ELC180-hor1.A
 class AmdGroundMotion(Fmi2Slave):
     """Earthquake ground acceleration from a record, scaled to a target peak."""
 
-    author = "amd-cosim developers"
     description = ("Ground acceleration a_g from an earthquake record (embedded El Centro 1940 "
                    "PEER RSN6 or a file), scaled to a target peak ground acceleration")
-    license = "MIT"
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=100.0, step_size=0.001)
     state_attributes = ("_motion", "_time", "_acc", "_delay", "_k", "_h", "_a", "_derived")
 
     def __init__(self, **kwargs):

@@ -10,7 +10,6 @@ so, and a master sees no algebraic loop through the plant).
 """
 from pathlib import Path
 
-from pythonfmu.default_experiment import DefaultExperiment
 
 from amd_plant_fmi import AmdSlave as Fmi2Slave
 from amd_plant_fmi import (CALCULATED, INPUT, OUTPUT, PARAMETER, declare_model_parameters,
@@ -71,11 +70,8 @@ _RESPONSE_PORTS = {
 class AmdPlant(Fmi2Slave):
     """3-story Bouc-Wen shear frame with a tuned/active mass damper on floor 3."""
 
-    author = "amd-cosim developers"
     description = ("3-story Bouc-Wen shear frame with a mass damper on floor 3 "
                    "(none, locked, tmd or amd), driven by a_g and the actuator force U")
-    license = "MIT"
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=100.0, step_size=0.001)
     state_attributes = ("_sim", "_response", "_derived")
 
     def __init__(self, **kwargs):
