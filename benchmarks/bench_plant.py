@@ -15,7 +15,7 @@ from amd_cosim import build
 from amd_cosim.fmi_host import Component
 from amd_cosim.master import Master
 from amd_cosim.records import elcentro_peer
-from amd_cosim.scenario import PLANT_RECORD
+from amd_cosim.system import PLANT_RECORD
 from amdcosim_physics import PlantModel, PlantSimulator
 
 

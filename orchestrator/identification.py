@@ -14,7 +14,7 @@ from . import build
 from .fmi_host import Component, SystemStructureError
 from .master import Master, MasterError, Results
 from .scenario import Scenario
-from .system import ESTIMATOR_RECORD, MEASUREMENTS, PLANT_RECORD, STATE_NAMES  # noqa: F401
+from .system import ESTIMATOR_RECORD, MEASUREMENTS, PLANT_RECORD, STATE_NAMES
 
 #: Table 2 of the paper: actual, initial, (value, error %) augmented observation
 #: (the modified UKF), (value, error %) acceleration only
@@ -28,14 +28,11 @@ PAPER_TABLE2 = {
     "gamma": (0.5, 0.3, (0.5187, 3.73), (0.3893, 22.13)),
 }
 
-CONNECTIONS = MEASUREMENTS
-
-
 def run_observer(fmus: dict, scenario: Scenario, observer: str, configuration: str,
                  noise_rms: float, a_g: np.ndarray, progress: bool) -> Results:
     plant = Component(fmus["plant"], "plant")
     est = Component(fmus["estimator"], "estimator")
-    master = Master([plant, est], CONNECTIONS,
+    master = Master([plant, est], MEASUREMENTS,
                     external={"plant.a_g": a_g, "estimator.a_g": a_g},
                     record={"plant": PLANT_RECORD, "estimator": ESTIMATOR_RECORD},
                     unconnected_ok={"plant.U", "estimator.U"})

@@ -16,8 +16,8 @@ from . import build
 from .fmi_host import Component, SystemStructureError
 from .master import Master, MasterError, Results
 from .records import GroundMotion
-from .system import (CONTROLLER_RECORD, ESTIMATOR_RECORD, PLANT_RECORD,  # noqa: F401 (re-export)
-                     STRATEGY_CONFIGURATION, bindings, signals, system_for)
+from .system import (STRATEGY_CONFIGURATION, bindings, signals,
+                     system_for)
 
 STRATEGIES = STRATEGY_CONFIGURATION
 #: Table 3 of the paper: story -> (peak AMD/TMD, peak AMD/none, L2 AMD/TMD, L2 AMD/none);
@@ -174,7 +174,6 @@ def plant_summary(fmu: Path, sets: dict[str, str]) -> dict:
             "weight_N": float(sum(p[7:10]) * G)}
 
 
-modal_summary = plant_summary
 
 
 def start_values(scenario: Scenario, strategy: str, allow_unstable: bool,

@@ -8,7 +8,7 @@ import pytest
 from fmpy import read_model_description
 
 from amd_cosim.fmi_host import Component
-from amd_cosim.identification import CONNECTIONS, ESTIMATOR_RECORD, STATE_NAMES
+from amd_cosim.system import ESTIMATOR_RECORD, MEASUREMENTS, STATE_NAMES
 from amd_cosim.inprocess import identify_inprocess
 from amd_cosim.master import Master
 from amd_cosim.records import write_fmpy_input
@@ -30,7 +30,7 @@ def test_inputs_are_named_like_the_plant_variables(fmu_dir):
 def run_pair(fmu_dir, a_g, observer, n, noise=0.05, extra=None):
     plant = Component(fmu_dir / "plant.fmu", "plant")
     est = Component(fmu_dir / "estimator.fmu", "estimator")
-    m = Master([plant, est], CONNECTIONS, external={"plant.a_g": a_g, "estimator.a_g": a_g},
+    m = Master([plant, est], MEASUREMENTS, external={"plant.a_g": a_g, "estimator.a_g": a_g},
                record={"plant": ["displacement_1"], "estimator": ESTIMATOR_RECORD},
                unconnected_ok={"plant.U", "estimator.U"})
     return m.run({"plant": {"noise_rms": noise, "noise_seed": 5},
@@ -118,7 +118,7 @@ def test_jacobi_master_with_start_timing_matches_the_core(fmu_dir, elcentro_490)
     n, h = 2000, 0.001
     plant = Component(fmu_dir / "plant.fmu", "plant")
     est = Component(fmu_dir / "estimator.fmu", "estimator")
-    m = Master([plant, est], CONNECTIONS, external={"plant.a_g": elcentro_490,
+    m = Master([plant, est], MEASUREMENTS, external={"plant.a_g": elcentro_490,
                                                    "estimator.a_g": elcentro_490},
                record={"estimator": ["est_displacement_3"]},
                unconnected_ok={"plant.U", "estimator.U"}, scheme="jacobi")
