@@ -87,10 +87,35 @@ def _draw_sigmas(x, P, scale, center, sigmas):
 
 
 @njit(cache=True)
+def _weighted_mean(W, A, out):
+    """out[j] = sum_r W[r] A[r, j] (eqs. A.5, A.7)."""
+    for j in range(A.shape[1]):
+        acc = 0.0
+        for r in range(A.shape[0]):
+            acc += W[r] * A[r, j]
+        out[j] = acc
+
+
+@njit(cache=True)
+def _weighted_cov(W, A, a_mean, B, b_mean, add, out, symmetric):
+    """out = add + sum_r W[r] (A[r] - a_mean)(B[r] - b_mean)^T (eqs. A.5, A.7).
+
+    ``symmetric`` (A is B): only the upper triangle is summed, then mirrored.
+    """
+    for a in range(A.shape[1]):
+        for b in range(a if symmetric else 0, B.shape[1]):
+            acc = add[a, b]
+            for r in range(A.shape[0]):
+                acc += W[r] * (A[r, a] - a_mean[a]) * (B[r, b] - b_mean[b])
+            out[a, b] = acc
+            if symmetric:
+                out[b, a] = acc
+
+
+@njit(cache=True)
 def _ukf_predict(x, P, Q, sigmas, Wm, Wc, scale, center, kind, scol, tstart, tcount, nom,
                  Pb, X, a_g, U, config, h, substeps, work, ework, no_energy):
     """Sigma points (A.2), propagation through the core (A.4), mean and covariance (A.5)."""
-    n = x.shape[0]
     N = sigmas.shape[0]
     _draw_sigmas(x, P, scale, center, sigmas)
     _fill_param_rows(sigmas, kind, scol, tstart, tcount, nom, Pb)
@@ -101,18 +126,8 @@ def _ukf_predict(x, P, Q, sigmas, Wm, Wc, scale, center, kind, scol, tstart, tco
     for r in range(N):
         for j in range(N_STATE):
             sigmas[r, j] = X[r, j]
-    for j in range(n):
-        acc = 0.0
-        for r in range(N):
-            acc += Wm[r] * sigmas[r, j]
-        x[j] = acc
-    for a in range(n):
-        for b in range(a, n):
-            acc = Q[a, b]
-            for r in range(N):
-                acc += Wc[r] * (sigmas[r, a] - x[a]) * (sigmas[r, b] - x[b])
-            P[a, b] = acc
-            P[b, a] = acc
+    _weighted_mean(Wm, sigmas, x)
+    _weighted_cov(Wc, sigmas, x, sigmas, x, Q, P, True)
 
 
 @njit(cache=True)
@@ -137,26 +152,11 @@ def _ukf_update(x, P, sigmas, Wm, Wc, Pb, X, Xdot, a_g, U, config, n_acc, z_rows
             Y[r, 3] = Xdot[r, 6] + Xdot[r, 7] + a_g
         for j in range(z_rows):
             Y[r, n_acc + j] = sigmas[r, 8 + j]
-    for j in range(m):
-        acc = 0.0
-        for r in range(N):
-            acc += Wm[r] * Y[r, j]
-        y_pred[j] = acc
+    _weighted_mean(Wm, Y, y_pred)
     S = np.empty((m, m))
-    for a in range(m):
-        for b in range(a, m):
-            acc = R[a, b]
-            for r in range(N):
-                acc += Wc[r] * (Y[r, a] - y_pred[a]) * (Y[r, b] - y_pred[b])
-            S[a, b] = acc
-            S[b, a] = acc
-    Pxy = np.zeros((n, m))
-    for a in range(n):
-        for b in range(m):
-            acc = 0.0
-            for r in range(N):
-                acc += Wc[r] * (sigmas[r, a] - x[a]) * (Y[r, b] - y_pred[b])
-            Pxy[a, b] = acc
+    _weighted_cov(Wc, Y, y_pred, Y, y_pred, R, S, True)
+    Pxy = np.empty((n, m))
+    _weighted_cov(Wc, sigmas, x, Y, y_pred, np.zeros((n, m)), Pxy, False)
     np.linalg.cholesky(S)            # raises if S is not positive definite
     Sinv = np.linalg.inv(S)
     K = Pxy @ Sinv

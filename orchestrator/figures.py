@@ -15,6 +15,13 @@ def _plt():
     return plt
 
 
+def _save(plt, fig, path: Path, paths: list) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    paths.append(path)
+
+
 def _thin(n: int, target: int = 5000) -> slice:
     return slice(None, None, max(1, n // target))
 
@@ -44,11 +51,7 @@ def identification_figures(runs: dict, out: Path) -> list[Path]:
             axes[-1][j].set_xlabel("time (s)")
         axes[0][0].legend(loc="best", fontsize=8)
         fig.suptitle(title)
-        fig.tight_layout()
-        path = out / fname
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths.append(path)
+        _save(plt, fig, out / fname, paths)
 
     parameter_figure(["alpha", "A", "beta", "gamma"], "fig3_boucwen_parameters.png",
                      "Fig. 3: Bouc-Wen parameter identification")
@@ -73,11 +76,7 @@ def identification_figures(runs: dict, out: Path) -> list[Path]:
     axes[1][0].set_ylabel("error (%)")
     axes[0][0].legend(fontsize=8)
     fig.suptitle("Identifiable combinations: relative error")
-    fig.tight_layout()
-    path = out / "fig_invariants.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    paths.append(path)
+    _save(plt, fig, out / "fig_invariants.png", paths)
 
     # Figs. 5-7: states of the first observer against the truth
     o = obs[0]
@@ -95,11 +94,7 @@ def identification_figures(runs: dict, out: Path) -> list[Path]:
         axes[0].legend(fontsize=8)
         axes[-1].set_xlabel("time (s)")
         fig.suptitle(title)
-        fig.tight_layout()
-        path = out / fname
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths.append(path)
+        _save(plt, fig, out / fname, paths)
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
     x_true = [res[f"plant.displacement_{i}"] for i in (1, 2, 3)]
     x_est = [res[f"estimator.est_displacement_{i}"] for i in (1, 2, 3)]
@@ -112,11 +107,7 @@ def identification_figures(runs: dict, out: Path) -> list[Path]:
     axes[0].legend(fontsize=8)
     axes[-1].set_xlabel("time (s)")
     fig.suptitle("Fig. 6: interstory displacements")
-    fig.tight_layout()
-    path = out / "fig6_interstory_drifts.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    paths.append(path)
+    _save(plt, fig, out / "fig6_interstory_drifts.png", paths)
     return paths
 
 
@@ -131,11 +122,7 @@ def control_figures(results: dict, out: Path) -> list[Path]:
     paths = []
 
     def save(fig, name):
-        fig.tight_layout()
-        p = out / name
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        paths.append(p)
+        _save(plt, fig, out / name, paths)
 
     for fname, title, names in (
             ("fig8_story_displacements.png", "Fig. 8: story displacements",

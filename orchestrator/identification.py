@@ -166,24 +166,24 @@ def print_table2(report: dict, file=sys.stdout) -> None:
     head += f"{'paper mod.':>12}{'err %':>7}{'paper acc.':>12}{'err %':>7}"
     print(head, file=file)
     first = report["observers"][obs[0]]
-    for p in PARAMETER_NAMES:
-        e = first["parameters"][p]
-        line = f"{p:<19}{e['true']:>11.5g}{e['initial']:>11.5g}"
+
+    def row(group, name):
+        e = first[group][name]
+        line = f"{name:<19}{e['true']:>11.5g}{e['initial']:>11.5g}"
         for o in obs:
-            r = report["observers"][o]["parameters"][p]
+            r = report["observers"][o][group][name]
             line += f"{r['estimate']:>15.5g}{r['error_pct']:>8.2f}"
+        return line
+
+    for p in PARAMETER_NAMES:
+        line = row("parameters", p)
         pt = report["paper_table2"][p]
         line += (f"{pt['modified']['value']:>12.5g}{pt['modified']['error_pct']:>7.2f}"
                  f"{pt['acceleration']['value']:>12.5g}{pt['acceleration']['error_pct']:>7.2f}")
         print(line, file=file)
     print("identifiable combinations (invariant under z -> z/lambda):", file=file)
     for k in INVARIANT_NAMES:
-        e = first["invariants"][k]
-        line = f"{k:<19}{e['true']:>11.5g}{e['initial']:>11.5g}"
-        for o in obs:
-            r = report["observers"][o]["invariants"][k]
-            line += f"{r['estimate']:>15.5g}{r['error_pct']:>8.2f}"
-        print(line, file=file)
+        print(row("invariants", k), file=file)
     for o in obs:
         r = report["observers"][o]
         t = r["ukf_step_us"]
