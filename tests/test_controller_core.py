@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 
 from amd_cosim.inprocess import closed_loop_inprocess
+from paper_reference import zero_dynamics_growth_rate
 from amdcosim_physics import (GAIN_SETS, MRSMC, RESPONSE, GainSet, ObserverSettings, ParameterError,
                               PlantModel, PlantSimulator, UnstableGainsError, effective_top_mass,
-                              state_derivative, zero_dynamics_eigenvalues)
+                              simulate, state_derivative, zero_dynamics_eigenvalues)
 
 
 def test_the_law_makes_the_sliding_dynamics_exact(elcentro_490):
@@ -37,7 +38,13 @@ def test_the_printed_gains_give_a_negative_top_mass():
     m = effective_top_mass(model, GAIN_SETS["paper"])
     assert m / model.structure.m[2] == pytest.approx(1 + 0.15 * (1 - 30))   # -3.35
     ev = zero_dynamics_eigenvalues(model, GAIN_SETS["paper"])
-    assert np.max(ev.real) == pytest.approx(5.0, abs=0.05)
+    # the test's own eigenproblem from Table 1's M, C, K (tests/paper_reference.py); the two
+    # computations agree to 2e-10 1/s (the spectrum reaches 30 1/s): 1e-9 1/s is required
+    predicted = zero_dynamics_growth_rate(3.0, 0.1)
+    assert predicted == pytest.approx(5.0, abs=0.05)
+    assert np.max(ev.real) == pytest.approx(predicted, abs=1e-9)
+    assert np.max(zero_dynamics_eigenvalues(model, GAIN_SETS["default"]).real) == pytest.approx(
+        zero_dynamics_growth_rate(3.0, -0.1), abs=1e-9)
     with pytest.raises(UnstableGainsError, match=r"b < 0") as err:
         MRSMC(model, GAIN_SETS["paper"])
     assert "-3.35 m_3" in str(err.value)
@@ -53,11 +60,17 @@ def test_the_printed_gains_give_a_negative_top_mass():
 def test_zero_dynamics_check_agrees_with_a_direct_simulation(elcentro_490, gains):
     model = PlantModel.build(configuration="amd")
     stable = bool(np.all(zero_dynamics_eigenvalues(model, gains).real < 0))
+    assert stable == (zero_dynamics_growth_rate(gains.a, gains.b) < 0)   # independent check
     out = closed_loop_inprocess(model, model, gains, elcentro_490, 0.001, 20000,
                                 allow_unstable=True, stop_drift=1.0)
-    peak = np.nanmax(np.abs(out["response"][: out["steps"] + 1, RESPONSE["interstory_drift"]]))
+    drift = RESPONSE["interstory_drift"]
+    peak = np.nanmax(np.abs(out["response"][: out["steps"] + 1, drift]), axis=0)
     if stable:
-        assert out["steps"] == 20000 and peak < 0.2
+        # the stable loops stay within 6 % of the bare frame's peak on every story
+        # (measured: 0.67-1.06 of it); 1.25 leaves margin and still fails a loop that drifts
+        bare = np.max(np.abs(simulate(PlantModel.build(configuration="none"),
+                                      elcentro_490[:20000], 0.001)[:, drift]), axis=0)
+        assert out["steps"] == 20000 and np.all(peak < 1.25 * bare)
     else:
         assert out["steps"] < 20000          # a drift passed 1 m: diverged
 
@@ -77,17 +90,50 @@ def test_gain_validation():
         MRSMC(model, GainSet(C_c=2, a=1.0, b=b, w1=0.5, w2=5, D=4.9), allow_unstable=True)
 
 
-def test_force_and_stroke_limits(elcentro_490):
+def _limited_loop(a_g, n, force_limit, stroke_limit):
+    """Plant and MRSMC on the true states, recording what the limits must explain."""
     model = PlantModel.build(configuration="amd")
-    out = closed_loop_inprocess(model, model, GAIN_SETS["default"], elcentro_490, 0.001, 15000,
-                                force_limit=3e5, stroke_limit=0.4)
-    assert np.max(np.abs(out["U"])) <= 3e5
-    assert np.any(out["saturation"] & 1) and np.any(out["saturation"] & 2)
+    ctrl = MRSMC(model, GAIN_SETS["default"], force_limit=force_limit, stroke_limit=stroke_limit)
+    sim = PlantSimulator(model)
+    d = model.damper
+    rows, U = [], 0.0
+    for k in range(n):
+        sim.step(a_g[k], U, 0.001)
+        U = ctrl.step(sim.x, model.structure.alpha[2], model.structure.k[2], a_g[k], 0.001)
+        F_d = d.k_a * sim.x[3] + d.c_a * sim.x[7]
+        rows.append((U, ctrl.U_unlimited, ctrl.saturation, sim.x[3], F_d))
+    return np.array(rows)
+
+
+def test_force_limit_clips_and_the_stroke_guard_stops_pushing_outwards(elcentro_490):
+    """The documented limits (docs/controller.md), step by step: beyond |x_4| > stroke_limit
+    U is replaced by F_d when U - F_d has the sign of x_4 (bit 2); |U| > force_limit is
+    clipped to the limit with U's sign (bit 1); otherwise U is the law's U."""
+    F, L = 3e5, 0.4
+    r = _limited_loop(elcentro_490, 15000, F, L)
+    U, Uu, sat, x4, F_d = r.T
+    sat = sat.astype(int)
+    guard = (np.abs(x4) > L) & ((Uu - F_d) * x4 > 0)
+    assert np.array_equal(sat & 2 != 0, guard)
+    after_guard = np.where(guard, F_d, Uu)
+    clip = np.abs(after_guard) > F
+    assert np.array_equal(sat & 1 != 0, clip)
+    np.testing.assert_array_equal(U, np.where(clip, np.copysign(F, after_guard), after_guard))
+    assert np.count_nonzero(guard) > 100 and np.count_nonzero(clip) > 100   # both really acted
+    assert np.max(np.abs(U)) <= F and np.max(np.abs(Uu)) > 2 * F
+
+
+@pytest.mark.xfail(reason="stroke guard is soft (docs/controller.md): 0.4 m limit, 1.43 m peak "
+                          "stroke with the true states (issue 10 redesigns the guard)", strict=False)
+def test_the_stroke_guard_bounds_the_stroke(elcentro_490):
+    """What a user expects of stroke_limit: the stroke stays within 10 % of it."""
+    r = _limited_loop(elcentro_490, 15000, np.inf, 0.4)
+    assert np.count_nonzero(r[:, 2].astype(int) & 2) > 0
+    assert np.max(np.abs(r[:, 3])) <= 1.1 * 0.4
 
 
 def test_default_gains_with_the_ukf_beat_the_tmd_on_every_story(elcentro_490):
     """The shipped default gains, the paper's modified UKF in the loop, the full 100 s."""
-    from amdcosim_physics import simulate
     model = PlantModel.build(configuration="amd")
     out = closed_loop_inprocess(model, model, GAIN_SETS["default"], elcentro_490, 0.001, 100000,
                                 settings=ObserverSettings(observer="modified"), noise_rms=0.05,
@@ -100,20 +146,46 @@ def test_default_gains_with_the_ukf_beat_the_tmd_on_every_story(elcentro_490):
     assert np.all(amd < tmd)
 
 
-def test_tune_finds_admissible_gains_and_rejects_unstable_ones(tmp_path):
-    """A short search: every evaluated gain set has stable zero dynamics and
-    respects the force limit; the best one beats the TMD on the tuning window."""
+def test_tune_improves_on_failing_start_gains_and_simulates_only_stable_ones(tmp_path, monkeypatch):
+    """A short search from gains that do not beat the TMD on the window (J = 1.0024 > 1):
+    every gain set the search simulates has stable zero dynamics by the test's own
+    eigenproblem, its objective recomputed here from the simulated drifts matches, the
+    reported best is the minimum of them, and it beats the TMD (J < 1)."""
+    import amd_cosim.tune as tune_mod
+    from amd_cosim.tune import load_tuned_gains
     from amd_cosim.records import elcentro_peer
     from amd_cosim.scenario import Scenario
-    from amd_cosim.tune import load_tuned_gains, tune
-    sc = Scenario(record=elcentro_peer(), duration=6.0)
-    report = tune(sc, force_limit=1e6, stroke_limit=1.0, duration=6.0, max_evaluations=10,
-                  out_dir=tmp_path, confirm=False, progress=False)
-    model = PlantModel.build(configuration="amd")
-    assert report["evaluations"] > 0
-    for h in [report["best"]]:
-        g = GainSet(**h["gains"])
-        assert np.max(zero_dynamics_eigenvalues(model, g).real) < 0
-        assert h["peak_force_N"] <= 1e6 * (1 + 1e-12)
-    assert report["best"]["J"] < 1.0
+    start = GainSet(C_c=0.5, a=0.5, b=-0.5, w1=1.0, w2=1.0, D=4.9)
+    sc = Scenario(record=elcentro_peer(), duration=6.0, custom_gains=start, gains="tuned")
+    simulated = []
+    real_loop = tune_mod.closed_loop_inprocess
+
+    def recording_loop(plant, ctrl_model, gains, *args, **kw):
+        out = real_loop(plant, ctrl_model, gains, *args, **kw)
+        simulated.append((gains, out))
+        return out
+
+    monkeypatch.setattr(tune_mod, "closed_loop_inprocess", recording_loop)
+    report = tune_mod.tune(sc, force_limit=1e6, stroke_limit=1.0, duration=6.0,
+                           max_evaluations=30, out_dir=tmp_path, confirm=False, progress=False)
+    a_g = sc.ground_acceleration()
+    drift = RESPONSE["interstory_drift"]
+    tmd = simulate(PlantModel.build(configuration="tmd"), a_g[:6000], 0.001)[:, drift]
+    peak_t, l2_t = np.max(np.abs(tmd), axis=0), np.sqrt(np.sum(tmd ** 2, axis=0))
+
+    def J(out):     # docs/controller.md: mean of (peak/peak_TMD + L2/L2_TMD)/2 + stroke penalty
+        d = out["response"][:, drift]
+        j = np.mean((np.max(np.abs(d), axis=0) / peak_t + np.sqrt(np.sum(d ** 2, axis=0)) / l2_t) / 2)
+        return j + 10 * max(0.0, np.max(np.abs(out["response"][:, 3])) / 1.0 - 1)
+
+    assert len(simulated) == report["evaluations"] >= 20
+    js = []
+    for g, out in simulated:
+        assert zero_dynamics_growth_rate(g.a, g.b) < 0, g
+        assert out["steps"] == 6000 and np.max(np.abs(out["U"])) <= 1e6
+        js.append(J(out))
+    assert J(simulated[0][1]) > 1.0          # the start gains do not pass on their own
+    assert simulated[0][0] == start
+    assert report["best"]["J"] == pytest.approx(min(js), rel=1e-12)
+    assert report["best"]["J"] < 0.9         # measured 0.776 after 27 simulated sets
     assert load_tuned_gains(tmp_path / "tune.json") == GainSet(**report["best"]["gains"])

@@ -86,22 +86,30 @@ def test_nees_lies_in_its_chi_square_band(elcentro_490):
     assert 0.8 * 11 < nees.mean() < 1.25 * 11
 
 
-def test_exact_model_and_no_noise_track_to_machine_precision(elcentro_490):
+def test_exact_model_without_noise_corrects_an_initial_state_error(elcentro_490):
+    """Parameters known, exact measurements, the filter started 1-2 mm and 1 cm/s off the
+    plant's (resting) state: the update must pull the estimate onto the truth. Measured
+    here: the displacement error falls by about 650x and the velocity error by about 800x
+    in 5 s; 100x is required (a margin of 6-8), and the final displacement error must be
+    below a thousandth of the peak response (a filter that only predicted would keep an
+    error of the order of the initial one)."""
     model = PlantModel.build(configuration="tmd")
-    st = ObserverSettings(observer="acceleration", initial_factor=1.0, noise_rms=0.05,
-                          p0_displacement_std=0, p0_velocity_std=0, p0_hysteretic_std=0,
-                          p0_parameter_std=1e-9, q_displacement_std=0, q_velocity_std=0,
-                          q_hysteretic_std=0, q_parameter_std=0)
+    st = ObserverSettings(observer="acceleration", known=PARAMETER_NAMES, noise_rms=0.05,
+                          p0_displacement_std=1e-3, p0_velocity_std=1e-2, p0_hysteretic_std=1e-2,
+                          q_displacement_std=0, q_velocity_std=0, q_hysteretic_std=0)
     ukf = BoucWenUKF(model, st)
+    ukf.x[:11] = [1e-3, -1e-3, 2e-3, 1e-3, 1e-2, -1e-2, 1e-2, 0.0, 1e-2, -1e-2, 0.0]
+    e0 = np.abs(ukf.x[:11]).copy()
     sim = PlantSimulator(model)
-    worst = 0.0
     for k in range(5000):
         sim.step(elcentro_490[k], 0.0, 0.001)
         ukf.step(sim.response[RESPONSE["abs_acceleration"]], elcentro_490[k], 0.0, 0.001)
-        worst = max(worst, np.max(np.abs(ukf.x[:11] - sim.x)[:8]) / np.max(np.abs(sim.x[:8])))
-    assert worst < 1e-9
-    for p, v in ukf.parameters().items():
-        assert v == pytest.approx(TRUE[p], rel=1e-9)
+    e = np.abs(ukf.x[:11] - sim.x)
+    assert np.max(e[:4]) < np.max(e0[:4]) / 100
+    assert np.max(e[4:8]) < np.max(e0[4:8]) / 100
+    assert np.max(e[:4]) < 1e-3 * np.max(np.abs(sim.x[:4]))
+    for p, v in ukf.parameters().items():      # known: never touched by the update
+        assert v == TRUE[p]
 
 
 def test_non_finite_measurement_gives_a_prediction_only(elcentro_490):
@@ -184,4 +192,6 @@ def test_covariance_stays_positive_definite_over_the_full_run(elcentro_490, obse
             assert np.array_equal(ukf.P, ukf.P.T)
             np.linalg.cholesky(ukf.P)
     assert np.all(np.isfinite(ukf.x))
-    print(f"{observer} known={known}: {repaired} steps repaired")
+    # positive definiteness above is only meaningful if the filter never had to repair P
+    # (_repair_covariance would make any P positive definite): 0 repairs in all four modes
+    assert repaired == 0, f"{observer} known={known}: {repaired} steps repaired"
