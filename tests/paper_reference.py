@@ -22,7 +22,7 @@ def shear_matrix(v):
     return np.array([[v1 + v2, -v2, 0.0], [-v2, v2 + v3, -v3], [0.0, -v3, v3]])
 
 
-def zero_dynamics_growth_rate(a: float, b: float) -> float:
+def zero_dynamics_growth_rate(a: float, b: float, stiffness_factor: float = 1.0) -> float:
     """Largest real part (1/s) of the linearised zero dynamics on S = 0.
 
     On S = 0 (e -> 0) the damper is slaved to x_4 = -(a/b) x_3 + ..., so floor 3 and
@@ -30,10 +30,11 @@ def zero_dynamics_growth_rate(a: float, b: float) -> float:
     the frame keeps its dashpots and its initial tangent stiffness k_i (A = 1). The
     quadratic eigenproblem (lambda^2 M + lambda C + K) v = 0 is solved here as the
     generalised problem of its companion pencil (scipy.linalg.eig(A, B)).
+    ``stiffness_factor`` scales K (``ALPHA``: the post-yield tangent of every story).
     """
     m_a = MU * 3 * M_S
     Mz = np.diag([M_S, M_S, M_S + m_a * (1 - a / b)])
-    Kz, Cz = shear_matrix(K), shear_matrix(C)
+    Kz, Cz = stiffness_factor * shear_matrix(K), shear_matrix(C)
     Z, I = np.zeros((3, 3)), np.eye(3)
     A = np.block([[Z, I], [-Kz, -Cz]])
     B = np.block([[I, Z], [Z, Mz]])

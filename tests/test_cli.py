@@ -14,7 +14,7 @@ def run(*args, cwd=None):
     return subprocess.run([EXE, *args], capture_output=True, text=True, cwd=cwd, timeout=1800)
 
 
-def check_metrics(m, strategies):
+def check_metrics(m, strategies, energy_tolerance):
     assert len(m["modal"]["omega_rad_s"]) == 3
     assert set(m["modal"]["amd"]) == {"m_a", "k_a", "c_a"}
     for s in strategies:
@@ -23,7 +23,7 @@ def check_metrics(m, strategies):
             assert len(r[key]) == 3 and all(np.isfinite(r[key])), key
         assert r["wall_s"] > 0
         assert ("peak_stroke_m" in r) == (s != "none")
-        assert abs(r["energy_balance_error"]) < 5e-3
+        assert abs(r["energy_balance_error"]) < energy_tolerance
 
 
 def test_run_short(tmp_path, fmu_dir):
@@ -31,8 +31,9 @@ def test_run_short(tmp_path, fmu_dir):
             "--quiet", "--set", "noise_rms=0.0")
     assert p.returncode == 0, p.stderr
     m = json.loads((tmp_path / "r" / "metrics.json").read_text())
-    check_metrics(m, ["none", "tmd"])
-    check_metrics(m, ["amd"])
+    # 5 s: the energy balance closes to 7-9e-11 of the input (RK4 on the augmented state,
+    # docs/model.md); 1e-8 is 100 times that and still fails any missing energy term
+    check_metrics(m, ["none", "tmd", "amd"], 1e-8)
     header = (tmp_path / "r" / "tmd.csv").read_text().splitlines()[0].split(",")
     data = np.loadtxt(tmp_path / "r" / "tmd.csv", delimiter=",", skiprows=1)
     assert len(data) == 5001 and "plant.interstory_drift_1" in header
@@ -73,5 +74,6 @@ def test_paper_run_none_and_tmd(tmp_path, fmu_dir, record, shared_data, monkeypa
     p = run("run", "--record", record, "--out", str(tmp_path / record), "--fmus", str(fmu_dir), "--quiet")
     assert p.returncode == 0, p.stderr
     m = json.loads((tmp_path / record / "metrics.json").read_text())
-    check_metrics(m, ["none", "tmd"])
+    # 100 s: about 1.1e-10 measured (docs/model.md); 1e-8 required
+    check_metrics(m, ["none", "tmd"], 1e-8)
     print(p.stdout)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 
+from paper_reference import ALPHA, zero_dynamics_growth_rate
 from amd_cosim.fmi_host import Component, FmiCallError
 from amd_cosim.inprocess import closed_loop_inprocess
 from amd_cosim.records import elcentro_peer
@@ -35,7 +36,9 @@ def test_controller_refuses_the_printed_gains_and_names_the_remedy(fmu_dir):
     c2 = Component(fmu_dir / "controller.fmu", "controller2")
     c2.set_start_values({"a": g.a, "b": g.b, "allow_unstable": True})
     c2.initialize(0.0)
-    assert c2.get(["zero_dynamics_growth_rate"])[0] == pytest.approx(5.0, abs=0.05)
+    # against the test's own eigenproblem from Table 1 (tests/paper_reference.py)
+    assert c2.get(["zero_dynamics_growth_rate"])[0] == pytest.approx(
+        zero_dynamics_growth_rate(g.a, g.b), abs=1e-9)
     assert any("unstable gains" in line for line in c2.log)
 
 
@@ -64,9 +67,25 @@ def test_run_reports_table3_force_and_divergence(tmp_path, fmu_dir):
     assert p.returncode == 0, p.stderr
     m = json.loads((tmp_path / "r" / "metrics.json").read_text())
     amd = m["runs"]["amd"]
-    assert amd["diverged"] is True and 1.0 < amd["diverged_at_s"] < 4.0
-    assert amd["growth_rate_predicted_1_s"] == pytest.approx(5.0, abs=0.05)
-    assert 3.0 < amd["growth_rate_measured_1_s"] < 7.0
+    # the divergence time: a drift in amd.csv first passes 1 m at t_c; the master checks
+    # every 100 steps, so the run stops (last row) at the first check after t_c
+    csv = tmp_path / "r" / "amd.csv"
+    header = csv.read_text().splitlines()[0].split(",")
+    data = np.loadtxt(csv, delimiter=",", skiprows=1)
+    drift = np.abs(data[:, [header.index(f"plant.interstory_drift_{i}") for i in (1, 2, 3)]])
+    first = int(np.argmax(np.max(drift, axis=1) > 1.0))
+    assert first > 0 and np.max(drift[:first]) <= 1.0
+    t_c = data[first, 0]
+    assert amd["diverged"] is True and amd["diverged_at_s"] == pytest.approx(data[-1, 0], abs=1e-9)
+    assert t_c <= amd["diverged_at_s"] < t_c + 0.1
+    # the growth rate: predicted = the linearised zero dynamics (the test's own eigenproblem);
+    # the measured fit spans drifts far beyond yield (Dy = 1.5-1.9 cm) where the tangent
+    # stiffness falls towards alpha k, so it must lie between the eigenvalue with alpha K
+    # (3.6 1/s) and with K (5.0 1/s), the upper end with 2 % for the fit (measured 4.44)
+    lam = zero_dynamics_growth_rate(3.0, 0.1)
+    assert amd["growth_rate_predicted_1_s"] == pytest.approx(lam, abs=1e-9)
+    lam_yielded = zero_dynamics_growth_rate(3.0, 0.1, stiffness_factor=ALPHA)
+    assert lam_yielded < amd["growth_rate_measured_1_s"] < 1.02 * lam
     assert not m["gains"]["stable"] and "b < 0" in m["gains"]["refusal"]
     assert len(m["table3"]) == 3 and {"story", "peak_amd_over_tmd", "peak_amd_over_none",
                                       "l2_amd_over_tmd", "l2_amd_over_none"} <= set(m["table3"][0])

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 
+from conftest import expect_clean_exit
 from amd_cosim.fmi_host import Component
 from amd_cosim.system import ESTIMATOR_RECORD, MEASUREMENTS, STATE_NAMES
 from amd_cosim.inprocess import identify_inprocess
@@ -89,14 +90,14 @@ def test_plant_csv_replays_into_the_estimator_under_fmpy(fmu_dir, elcentro_490, 
     cmd = [FMPY, "simulate", str(fmu_dir / "plant.fmu"), "--input-file", str(inp),
            "--stop-time", str(n * h), "--output-interval", str(h), "--output-file", str(plant_csv),
            "--start-values", "noise_rms", "0.05", "noise_seed", "2", "--output-variables", *outs]
-    p = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=600)
-    assert plant_csv.exists(), p.stderr
+    p_plant = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=600)
+    assert plant_csv.exists(), p_plant.stderr
     cmd = [FMPY, "simulate", str(fmu_dir / "estimator.fmu"), "--input-file", str(plant_csv),
            "--stop-time", str(n * h), "--output-interval", str(h), "--output-file", str(est_csv),
            "--start-values", "measurement_timing", "replay", "observer", "acceleration",
            "--output-variables", "est_displacement_3", "est_k_1"]
-    p = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=600)
-    assert est_csv.exists(), p.stderr
+    p_est = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=600)
+    assert est_csv.exists(), p_est.stderr
     est = np.genfromtxt(est_csv, delimiter=",", names=True)
     # the same in-process: the step at t_k sees acc(t_k) and the inputs of [t_k-1, t_k]
     model = PlantModel.build(configuration="tmd")
@@ -111,6 +112,8 @@ def test_plant_csv_replays_into_the_estimator_under_fmpy(fmu_dir, elcentro_490, 
     assert len(est) == n + 1
     scale = np.max(np.abs(x3))
     assert np.max(np.abs(est["est_displacement_3"][:n + 1][:len(x3)] - x3)) < 1e-9 * scale
+    expect_clean_exit(p_plant, "fmpy simulate plant.fmu")
+    expect_clean_exit(p_est, "fmpy simulate estimator.fmu")
 
 
 def test_jacobi_master_with_start_timing_matches_the_core(fmu_dir, elcentro_490):

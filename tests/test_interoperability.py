@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from fmpy.validation import validate_fmu
 
+from conftest import expect_clean_exit
 from amd_cosim.fmi_host import Component, SystemStructureError
 from amd_cosim.ssp import SSD_PATH, read_ssd, validate
 from amd_cosim.system import system_for
@@ -37,12 +38,35 @@ def test_every_fmu_validates_and_describes_its_ports(fmu_dir, name):
     assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
 
 
+#: the paper's Figure 2 written out here, independently of system.ssd: (source, destination)
+EXPECTED_CONNECTIONS = (
+    [(f"plant.measured_acceleration_{i}", f"estimator.measured_acceleration_{i}") for i in (1, 2, 3)]
+    + [("plant.measured_damper_acceleration", "estimator.measured_damper_acceleration")]
+    + [(f"estimator.{n}", f"controller.{n}") for n in (
+        "est_displacement_2", "est_displacement_3", "est_damper_stroke", "est_velocity_2",
+        "est_velocity_3", "est_damper_velocity", "est_hysteretic_state_3", "est_k_3", "est_alpha")]
+    + [("controller.U", "plant.U"), ("controller.U", "estimator.U")]
+    + [("ground_motion.a_g", f"{c}.a_g") for c in ("plant", "estimator", "controller")])
+
+
 def test_the_ssd_is_valid_and_drives_the_wiring(fmu_dir):
     desc = read_ssd()
     validate(desc, fmus_of(fmu_dir))
     assert [c.name for c in desc.components] == ["plant", "estimator", "controller", "ground_motion"]
+    assert sorted(desc.connections) == sorted(EXPECTED_CONNECTIONS)      # no more, no fewer
     amd = system_for("amd", desc, ground_motion_fmu=True)
-    assert set(amd.connections) == set(desc.connections)
+    assert sorted(amd.connections) == sorted(EXPECTED_CONNECTIONS)
+    # without the ground-motion FMU the orchestrator feeds a_g to exactly its three inputs
+    fed = system_for("amd", desc)
+    assert sorted(fed.connections) == sorted(c for c in EXPECTED_CONNECTIONS
+                                             if not c[0].startswith("ground_motion."))
+    assert fed.external == {f"{c}.a_g": "a_g" for c in ("plant", "estimator", "controller")}
+    oracle = system_for("amd-oracle", desc)
+    assert sorted(oracle.connections) == sorted(
+        [("controller.U", "plant.U")]
+        + [(f"plant.{n}", f"controller.est_{n}") for n in (
+            "displacement_2", "displacement_3", "damper_stroke", "velocity_2", "velocity_3",
+            "damper_velocity", "hysteretic_state_3")])
 
 
 @pytest.mark.parametrize("edit, message", [
@@ -130,18 +154,37 @@ def test_fmus_and_instances_keep_their_own_modules(fmu_dir):
     assert mods["amd_controller"].core is mods["amd_controller_physics"]
 
 
-def test_crosscheck_masters_agree_under_the_same_scheme(fmu_dir, tmp_path):
+def test_crosscheck_masters_agree_under_the_same_scheme(fmu_dir, tmp_path, monkeypatch):
     """orchestrator (Jacobi), fmpy's SSP runner and libcosim on the same .ssp."""
     import libcosimpy  # noqa: F401  (a dependency of the project: must be there)
-    from amd_cosim.crosscheck import crosscheck
-    report = crosscheck(duration=1.0, out_dir=tmp_path, fmu_dir=fmu_dir)
+    import amd_cosim.crosscheck as cc
+    exits = {}
+    real_worker = cc._run_worker
+
+    def worker(name, *args):
+        r = real_worker(name, *args)
+        exits[name] = r["exit_code"]
+        return r
+
+    monkeypatch.setattr(cc, "_run_worker", worker)
+    report = cc.crosscheck(duration=1.0, out_dir=tmp_path, fmu_dir=fmu_dir)
     rows = {r["master"]: r for r in report["rows"]}
     for m in ("fmpy-ssp", "libcosim"):
         assert rows[m]["worst"] < 1e-9, (m, rows[m]["max_relative_difference"])
         # libcosim's time-series observer samples the start of each step: t_0 .. t_(n-1)
         assert rows[m]["samples"] >= 1000
-    gs = rows["orchestrator-gauss-seidel"]["worst"]
-    assert 1e-6 < gs < 0.5          # a different scheme: a visible, bounded difference
+    # Gauss-Seidel is a different scheme (U acts one step earlier): a visible, bounded
+    # difference. Measured over 1 s, relative to the peak: drifts and stroke 0.32-0.59 %,
+    # the estimates 1.5-8.7 %, U 16.6 % (its peak is small in the first second). Required:
+    # 2 % on the structure, 35 % on any output (2-3 times the measured values).
+    gs = rows["orchestrator-gauss-seidel"]
+    assert 1e-6 < gs["worst"] < 0.35, gs["max_relative_difference"]
+    for k in ("plant.interstory_drift_1", "plant.interstory_drift_2", "plant.interstory_drift_3",
+              "plant.damper_stroke"):
+        assert 1e-6 < gs["max_relative_difference"][k] < 0.02, (k, gs["max_relative_difference"])
+    assert set(exits) == {"orchestrator-jacobi", "orchestrator-gauss-seidel", "fmpy-ssp", "libcosim"}
+    for name, code in exits.items():
+        expect_clean_exit(subprocess.CompletedProcess([name], code, "", ""), f"crosscheck worker {name}")
 
 
 def _python_runtime():
@@ -183,6 +226,9 @@ def test_a_c_host_loads_the_plant_fmu(fmu_dir, tmp_path):
         -1, RESPONSE["interstory_drift"].start]
     assert got == pytest.approx(want, rel=1e-12, abs=1e-15)
     assert abs(want) > 1e-4
+    # the host never frees the instance, yet pythonfmu 0.7 may still abort at its exit
+    # (seen here: "free(): corrupted unsorted chunks", SIGABRT)
+    expect_clean_exit(p, "the C host")
 
 
 def test_a_wrong_call_is_an_error_not_fatal(fmu_dir):
@@ -231,6 +277,8 @@ def test_each_fmu_runs_alone_from_an_empty_folder_in_a_fresh_venv(fmu_dir, runti
     assert out.exists(), p.stdout + p.stderr
     data = np.genfromtxt(out, delimiter=",", names=True)
     assert len(data) == 201 and np.all(np.isfinite(data[output]))
-    if name == "ground_motion":       # the embedded record's first sample, scaled to 4.9 m/s2
+    if name == "ground_motion":       # the embedded record's first samples, scaled to 4.9 m/s2
         from amd_cosim.records import elcentro_peer
-        assert data["a_g"][0] == pytest.approx(elcentro_peer().scaled_to(4.9).acceleration[0])
+        want = elcentro_peer().scaled_to(4.9).on_grid(0.001, 0.2)
+        np.testing.assert_allclose(data["a_g"], want, rtol=1e-12, atol=1e-12)
+    expect_clean_exit(p, f"fmpy simulate {name}.fmu")     # fmpy frees the instance

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 
+from conftest import expect_clean_exit
 from amd_cosim.fmi_host import Component, FmiCallError
 from amd_cosim.master import Master, MasterError
 from amd_cosim.records import write_fmpy_input
@@ -108,12 +109,11 @@ def test_fmpy_cli_simulates_the_plant_alone(fmu_dir, elcentro_490, tmp_path):
            "--input-file", str(inp), "--stop-time", str(n * 0.001), "--output-interval", "0.001",
            "--output-file", str(out), "--start-values", "configuration", "tmd"]
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300)
-    # pythonfmu 0.7 may abort while the process exits after fmpy freed the instance
-    # (upstream NTNU-IHB/PythonFMU#229); the simulation itself must have completed
-    if proc.returncode != 0:
-        assert proc.returncode in (-6, 134) and "corrupted" in (proc.stderr + proc.stdout), proc.stderr
+    assert out.exists(), proc.stderr
     data = np.genfromtxt(out, delimiter=",", names=True)
     core = simulate(PlantModel.build(configuration="tmd"), elcentro_490[:n], 0.001)
     assert len(data) == n + 1
     np.testing.assert_allclose(data["interstory_drift_3"],
                                core[:, RESPONSE["interstory_drift"].start + 2], rtol=0, atol=1e-12)
+    # fmpy frees the instance: pythonfmu 0.7 may then abort at exit (NTNU-IHB/PythonFMU#229)
+    expect_clean_exit(proc, "fmpy simulate plant.fmu")
