@@ -81,3 +81,33 @@ def frame_rhs(with_damper: bool):
         return dX
 
     return rhs
+
+
+def reference_response(acc, dt, with_damper: bool, duration: float, h: float = 0.001):
+    """The frame's states from rest under the record ``acc`` (m/s2, sample interval ``dt``,
+    linear between samples, zero after the last) by scipy's DOP853 at rtol 1e-10, one record interval at a time
+    (the input is smooth within each), at t_k - h/2 for k = 1 .. duration/h.
+
+    t_k - h/2 because the co-simulation holds a_g(t_k) over [t_k, t_k + h] (zero-order
+    hold): to first order that is the continuous record delayed by h/2."""
+    from scipy.integrate import solve_ivp
+    rhs = frame_rhs(with_damper)
+    n_out = int(round(duration / h))
+    times = np.arange(1, n_out + 1) * h - h / 2
+    out = np.empty((n_out, 11))
+    X = np.zeros(11)
+    j = 0
+    for s in range(int(math.ceil(duration / dt))):
+        t0, t1 = s * dt, (s + 1) * dt
+        # zero after the record's last sample (the co-simulation's padding)
+        a0, a1 = (acc[s], acc[s + 1]) if s + 1 < len(acc) else (0.0, 0.0)
+        j1 = int(np.searchsorted(times, t1, side="left"))
+        t_eval = np.append(times[j:j1], t1)
+        sol = solve_ivp(rhs, (t0, t1), X, method="DOP853", rtol=1e-10, atol=1e-13, t_eval=t_eval,
+                        args=(lambda t, a0=a0, a1=a1, t0=t0: a0 + (a1 - a0) * (t - t0) / dt,))
+        if not sol.success:
+            raise RuntimeError(f"solve_ivp failed on [{t0}, {t1}]: {sol.message}")
+        out[j:j1] = sol.y[:, :-1].T
+        X = sol.y[:, -1]
+        j = j1
+    return times, out
