@@ -1,4 +1,4 @@
-"""The amd-cosim command end to end (short runs; the 100 s runs are marked `paper`)."""
+"""The amd-cosim command end to end (short runs; the 100 s runs: test_paper_pins.py)."""
 import json
 import subprocess
 import sys
@@ -66,14 +66,5 @@ def test_export_record_and_info(tmp_path, fmu_dir, shared_data):
     assert p.returncode == 0 and json.loads(p.stdout)["omega_rad_s"][0] == pytest.approx(6.8516, abs=1e-4)
 
 
-@pytest.mark.paper
-@pytest.mark.parametrize("record", ["elcentro", "elcentro-s00e"])
-def test_paper_run_none_and_tmd(tmp_path, fmu_dir, record, shared_data, monkeypatch):
-    """The full 100 s, 1 kHz, 490 Gal runs on both versions of El Centro."""
-    monkeypatch.setenv("AMD_COSIM_DATA", str(shared_data))
-    p = run("run", "--record", record, "--out", str(tmp_path / record), "--fmus", str(fmu_dir), "--quiet")
-    assert p.returncode == 0, p.stderr
-    m = json.loads((tmp_path / record / "metrics.json").read_text())
-    # 100 s: about 1.1e-10 measured (docs/model.md); 1e-8 required
-    check_metrics(m, ["none", "tmd"], 1e-8)
-    print(p.stdout)
+# The 100 s none/TMD runs on both El Centro versions: tests/test_paper_pins.py (against an
+# independent integrator, -m paper).
