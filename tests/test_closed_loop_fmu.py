@@ -109,3 +109,24 @@ def test_paper_run_three_fmus_default_gains(tmp_path, fmu_dir):
     assert not m["runs"]["amd"]["diverged"]
     for row in m["table3"]:
         assert row["peak_amd_over_tmd"] < 1.0
+    # Table 3 recomputed here from the written time series (10 significant digits):
+    # peak and Euclidean norm over all samples of each story's drift
+    peak, l2 = {}, {}
+    for s in ("none", "tmd", "amd", "amd-oracle"):
+        csv = tmp_path / "r" / f"{s}.csv"
+        header = csv.read_text().splitlines()[0].split(",")
+        d = np.loadtxt(csv, delimiter=",", skiprows=1)[
+            :, [header.index(f"plant.interstory_drift_{i}") for i in (1, 2, 3)]]
+        assert len(d) == 100_001
+        peak[s], l2[s] = np.max(np.abs(d), axis=0), np.sqrt(np.sum(d ** 2, axis=0))
+    for key, amd in (("table3", "amd"), ("table3_oracle", "amd-oracle")):
+        for i, row in enumerate(m[key]):
+            assert row["peak_amd_over_tmd"] == pytest.approx(peak[amd][i] / peak["tmd"][i], rel=1e-8)
+            assert row["peak_amd_over_none"] == pytest.approx(peak[amd][i] / peak["none"][i], rel=1e-8)
+            assert row["l2_amd_over_tmd"] == pytest.approx(l2[amd][i] / l2["tmd"][i], rel=1e-8)
+            assert row["l2_amd_over_none"] == pytest.approx(l2[amd][i] / l2["none"][i], rel=1e-8)
+    # the estimator does not limit the control: with the UKF every ratio lies within 0.3
+    # points of the true-state loop's (README); 1 point required
+    for row, oracle in zip(m["table3"], m["table3_oracle"]):
+        for k in ("peak_amd_over_tmd", "peak_amd_over_none", "l2_amd_over_tmd", "l2_amd_over_none"):
+            assert abs(row[k] - oracle[k]) < 0.01, (row["story"], k)
