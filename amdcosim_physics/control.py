@@ -53,6 +53,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from .actuator import SAT_FORCE, SAT_STROKE, check_limits, limit_force
 from .dynamics import (N_STATE, PARAM, PlantModel, RK4Integrator, _KA, _CA, _M, _MA,
                        _derivative_row, njit)
 from .modal import shear_stiffness_matrix
@@ -158,11 +159,6 @@ def _control_law(x, p3, ref, ref_dot, a_g, C_c, a, b, w1, w2, D, kappa, m_s, m_a
     out[4] = G
 
 
-# saturation flag bits
-SAT_FORCE = 1
-SAT_STROKE = 2
-
-
 class MRSMC:
     """The controller: reference model (the TMD structure, eq. 11) plus the law of eq. 14.
 
@@ -177,11 +173,7 @@ class MRSMC:
                  stroke_limit: float = math.inf, allow_unstable: bool = False,
                  substeps: int = 1):
         self.gains = gains.validate()
-        if not nominal.configuration.has_damper_dof:
-            raise ParameterError("configuration: the controller needs a damper (tmd or amd)")
-        for name, v in (("force_limit", force_limit), ("stroke_limit", stroke_limit)):
-            if not (v > 0):
-                raise ParameterError(f"{name} = {v!r}: must be > 0 (inf: unlimited)")
+        check_limits(nominal, force_limit, stroke_limit)
         self.model = nominal
         self.force_limit = float(force_limit)
         self.stroke_limit = float(stroke_limit)
@@ -242,16 +234,8 @@ class MRSMC:
                      g.D, g.sharpness, m_s, m_a, k_a, c_a, self._out)
         U = self._out[0]
         self.U_unlimited = U
-        flag = 0
-        if math.isfinite(self.stroke_limit) and abs(x_est[3]) > self.stroke_limit:
-            F_d = k_a * x_est[3] + c_a * x_est[7]
-            # U - F_d accelerates the damper outwards when it has the sign of x_4
-            if (U - F_d) * x_est[3] > 0:
-                U = F_d
-                flag |= SAT_STROKE
-        if abs(U) > self.force_limit:
-            U = math.copysign(self.force_limit, U)
-            flag |= SAT_FORCE
+        U, flag = limit_force(U, x_est[3], x_est[7], k_a, c_a, self.force_limit,
+                              self.stroke_limit)
         self.U = U
         self.saturation = flag
         return U

@@ -49,6 +49,7 @@ FMUS = {
     "plant": FmuSource("plant", "plant", "amd_plant"),
     "estimator": FmuSource("estimator", "estimator", "amd_estimator"),
     "controller": FmuSource("controller", "controller", "amd_controller"),
+    "lqg": FmuSource("lqg", "lqg", "amd_lqg"),
     "ground_motion": FmuSource("ground_motion", "ground_motion", "amd_ground_motion",
                                physics=False, records=True),
 }

@@ -35,7 +35,10 @@ def _scenario(args):
     extra = {k: getattr(args, k) for k in ("gains", "observer") if getattr(args, k, None)}
     if getattr(args, "noise", None) is not None:
         extra["noise_rms"] = args.noise
-    if str(extra.get("gains", "")).endswith(".json"):
+    controller = getattr(args, "controller", None) or "mrsmc"
+    if controller != "mrsmc":
+        extra["controller"] = controller
+    elif str(extra.get("gains", "")).endswith(".json"):
         from .tune import load_tuned_gains
         extra["custom_gains"] = load_tuned_gains(Path(extra["gains"]))
         extra["gains"] = "tuned"
@@ -84,6 +87,11 @@ def cmd_identify(args) -> int:
 
 
 def cmd_tune(args) -> int:
+    if args.controller == "lqg":
+        from .tune_lqg import cmd_tune_lqg
+        return cmd_tune_lqg(args, _scenario(args))
+    if args.controller != "mrsmc":
+        raise ValueError(f"--controller {args.controller!r}: tune knows mrsmc and lqg")
     from .tune import tune
     scenario = _scenario(args)
     out = Path(args.out) if args.out else Path("results") / scenario.name / "tune"
@@ -111,8 +119,8 @@ def cmd_tune(args) -> int:
 def cmd_export_ssp(args) -> int:
     from .ssp import export_ssp
     fmus = build.ensure_built(Path(args.fmus))
-    path = export_ssp(Path(args.out), fmus)
-    print(f"wrote {path}: SystemStructure.ssd and {len(fmus)} FMUs")
+    path = export_ssp(Path(args.out), fmus, controller=args.controller)
+    print(f"wrote {path}: SystemStructure.ssd and its FMUs (controller {args.controller})")
     return 0
 
 
@@ -166,6 +174,10 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--strategies", default="none,tmd,amd",
                    help="comma list of none, tmd, amd (MRSMC with the UKF), amd-oracle "
                         "(MRSMC fed the true states and parameters)")
+    p.add_argument("--controller", default="mrsmc",
+                   help="controller of the amd strategy: mrsmc (default, with the UKF), lqg (H2, "
+                        "accelerometers only) or the path of any controller .fmu "
+                        "(docs/controllers.md)")
     p.add_argument("--gains", default="default",
                    help="MRSMC gains: default (stable, b < 0), paper (as printed: refused, then "
                         "run with allow_unstable to show the divergence) or a tune.json")
@@ -210,6 +222,8 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--tune-duration", type=float, default=30.0,
                    help="seconds of the record used by the search (default 30: the strong motion)")
     p.add_argument("--max-evaluations", type=int, default=80)
+    p.add_argument("--controller", default="mrsmc", choices=["mrsmc", "lqg"],
+                   help="controller to tune: mrsmc (default) or lqg (weights on training records)")
     p.add_argument("--gains", default="default", help="starting gain set or tune.json")
     p.add_argument("--observer", default="modified", choices=["modified", "acceleration"])
     p.add_argument("--noise", type=float, default=0.05)
@@ -222,6 +236,11 @@ def make_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("export-ssp", help="write the .ssp archive: system.ssd and the four FMUs")
     p.add_argument("--out", default=str(Path("build") / "amd_system.ssp"))
+    p.add_argument("--controller", default="mrsmc",
+                   help="controller in the system: mrsmc (default, with the UKF), lqg (H2, "
+                        "accelerometers only) or the path of any controller .fmu "
+                        "(docs/controllers.md)")
+
     p.add_argument("--fmus", default=str(build.DEFAULT_OUT))
     p.set_defaults(func=cmd_export_ssp)
 

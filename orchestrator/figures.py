@@ -157,10 +157,11 @@ def control_figures(results: dict, out: Path) -> list[Path]:
     for fname, title, var, unit, scale in (
             ("fig11_actuator_force.png", "Fig. 11: applied active force", "U", "kN", 1e-3),
             ("fig12_sliding_surface.png", "Fig. 12: sliding surface", "sliding_surface", "m/s", 1.0)):
-        if not active:
-            break
+        runs = {k: r for k, r in active.items() if var in r.names["controller"]}
+        if not runs:
+            continue
         fig, ax = plt.subplots(figsize=(10, 3.5))
-        for strategy, res in active.items():
+        for strategy, res in runs.items():
             s = _thin(len(res.time))
             ax.plot(res.time[s], res[f"controller.{var}"][s] * scale, label=strategy,
                     **_STYLE.get(strategy, {}))

@@ -86,3 +86,37 @@ def closed_loop_inprocess(plant: PlantModel, controller_model: PlantModel, gains
     out["steps"] = steps
     out["controller"] = ctrl
     return out
+
+
+def measured_loop_inprocess(plant: PlantModel, controller, a_g: np.ndarray, step: float,
+                            n_steps: int, noise_rms: float = 0.0, noise_seed: int = 0,
+                            stop_drift: float = np.inf) -> dict:
+    """Plant, then a controller fed the four measured accelerations only (no estimator).
+
+    ``controller.step(y)`` takes the measured absolute accelerations at t_k+1 and
+    returns U for the next step (the LQG core; same order and timing as the fmpy
+    master). Stops early when an interstory drift exceeds ``stop_drift`` (m).
+    """
+    sim = PlantSimulator(plant, noise_rms=noise_rms, noise_seed=noise_seed)
+    meas_sl = RESPONSE["measured_acceleration"]
+    drift_sl = RESPONSE["interstory_drift"]
+    out = {"response": np.full((n_steps + 1, len(sim.response)), np.nan),
+           "U": np.zeros(n_steps + 1), "saturation": np.zeros(n_steps + 1, dtype=int)}
+    out["response"][0] = sim.response
+    U = 0.0
+    steps = n_steps
+    t0 = time.perf_counter()
+    for k in range(n_steps):
+        sim.step(a_g[k], U, step)
+        r = sim.response
+        U = controller.step(r[meas_sl])
+        out["response"][k + 1] = r
+        out["U"][k + 1] = U
+        out["saturation"][k + 1] = controller.saturation
+        if not np.all(np.abs(r[drift_sl]) < stop_drift):
+            steps = k + 1
+            break
+    out["wall_s"] = time.perf_counter() - t0
+    out["steps"] = steps
+    out["controller"] = controller
+    return out

@@ -42,6 +42,7 @@ class Scenario:
     custom_gains: GainSet | None = None      # e.g. from `amd-cosim tune` (gains = "tuned")
     force_limit: float = 0.0                 # N, 0: unlimited (the paper's case)
     stroke_limit: float = 0.0                # m, 0: unlimited
+    controller: str = "mrsmc"                # registry name (controllers.py) or a .fmu path
 
     @property
     def gain_values(self) -> GainSet:
@@ -135,7 +136,8 @@ def strategy_metrics(res: Results, strategy: str, step: float) -> dict:
         if "estimator.health_steps" in final:
             m["estimator_health"] = {"steps_flagged": int(final["estimator.health_steps"]),
                                      "flags_seen": int(final["estimator.health_seen"])}
-        m["peak_sliding_surface_m_s"] = float(np.max(np.abs(res["controller.sliding_surface"])))
+        if "sliding_surface" in res.names["controller"]:
+            m["peak_sliding_surface_m_s"] = float(np.max(np.abs(res["controller.sliding_surface"])))
         stopped = res.extra.get("stopped")
         m["diverged"] = stopped is not None
         m["diverged_at_s"] = None if stopped is None else round(stopped["time_s"], 9)
@@ -176,10 +178,29 @@ def plant_summary(fmu: Path, sets: dict[str, str]) -> dict:
 
 
 
+def controller_start_values(scenario: Scenario, wiring) -> dict:
+    """Start values of a controller other than the MRSMC: gain set, limits, noise, ``--set``."""
+    from .controllers import gain_values
+    out = gain_values(wiring, scenario.gains)
+    for name in ("force_limit", "stroke_limit"):
+        value = getattr(scenario, name)
+        if value:
+            if name not in wiring.parameters:
+                raise SystemStructureError(f"--{name.replace('_', '-')}: controller "
+                                           f"{wiring.label} has no parameter {name}")
+            out[name] = value
+    if wiring.spec is not None and wiring.spec.noise_parameter:
+        out[wiring.spec.noise_parameter] = scenario.noise_rms
+    return {**out, **scenario.sets.get("controller", {})}
+
+
+def uses_mrsmc(wiring) -> bool:
+    return wiring is None or (wiring.spec is not None and wiring.spec.name == "mrsmc")
+
+
 def start_values(scenario: Scenario, strategy: str, allow_unstable: bool,
-                 scheme: str = "gauss-seidel") -> dict[str, dict]:
+                 scheme: str = "gauss-seidel", wiring=None) -> dict[str, dict]:
     """The SSD's parameter bindings, then the scenario's choices, then ``--set``."""
-    gains = scenario.gain_values
     config = STRATEGIES[strategy]
     base = bindings()
     out = {"plant": {**base.get("plant", {}), "noise_rms": scenario.noise_rms,
@@ -190,19 +211,29 @@ def start_values(scenario: Scenario, strategy: str, allow_unstable: bool,
                          **scenario.sets.get("estimator", {})},
            "ground_motion": {**base.get("ground_motion", {}), "pga": scenario.pga,
                              **scenario.sets.get("ground_motion", {})},
-           "controller": {"C_c": gains.C_c, "a": gains.a, "b": gains.b, "w1": gains.w1,
-                          "w2": gains.w2, "D": gains.D, "sharpness": gains.sharpness,
-                          "force_limit": scenario.force_limit, "stroke_limit": scenario.stroke_limit,
-                          "allow_unstable": allow_unstable, **scenario.sets.get("controller", {})}}
+           }
+    if uses_mrsmc(wiring):
+        gains = scenario.gain_values
+        out["controller"] = {"C_c": gains.C_c, "a": gains.a, "b": gains.b, "w1": gains.w1,
+                             "w2": gains.w2, "D": gains.D, "sharpness": gains.sharpness,
+                             "force_limit": scenario.force_limit,
+                             "stroke_limit": scenario.stroke_limit,
+                             "allow_unstable": allow_unstable,
+                             **scenario.sets.get("controller", {})}
+    else:
+        out["controller"] = controller_start_values(scenario, wiring)
     return out
 
 
 def run_strategy(fmus: dict, scenario: Scenario, strategy: str, a_g: np.ndarray, truth: dict,
-                 progress: bool = True, allow_unstable: bool = False) -> Results:
+                 progress: bool = True, allow_unstable: bool = False, wiring=None) -> Results:
+    """One strategy through the FMUs; ``wiring`` (controllers.resolve) is the chosen controller."""
     if strategy not in STRATEGIES:
         raise SystemStructureError(
             f"--strategies: unknown strategy {strategy!r}; available: {', '.join(STRATEGIES)}")
-    sysdef = system_for(strategy)
+    sysdef = system_for(strategy, controller=wiring)
+    if wiring is not None:
+        fmus = {**fmus, wiring.fmu_key: wiring.path}
     names = {inst for inst, _ in sysdef.instances}
     unknown = set(scenario.sets) - {"plant", "estimator", "controller"}
     if unknown:
@@ -213,7 +244,8 @@ def run_strategy(fmus: dict, scenario: Scenario, strategy: str, a_g: np.ndarray,
     master = Master(comps, sysdef.connections,
                     external={dst: sig[src] for dst, src in sysdef.external.items()},
                     record=sysdef.record, unconnected_ok=sysdef.left_at_start)
-    sv = {k: v for k, v in start_values(scenario, strategy, allow_unstable).items() if k in names}
+    sv = {k: v for k, v in start_values(scenario, strategy, allow_unstable, wiring=wiring).items()
+          if k in names}
     return master.run(sv, scenario.step, scenario.n_steps, progress=progress, label=strategy,
                       monitor=divergence_monitor(master.record["plant"]), final=sysdef.final)
 
@@ -269,10 +301,18 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path,
         if s not in STRATEGIES:
             raise SystemStructureError(
                 f"--strategies: unknown strategy {s!r}; available: {', '.join(STRATEGIES)}")
-    scenario.gain_values    # validates the gain-set name
+    from .controllers import lookup, resolve
+    if lookup(scenario.controller)[0] is not None and lookup(scenario.controller)[0].name == "mrsmc":
+        scenario.gain_values    # validates the gain-set name
     fmus = build.ensure_built(fmu_dir)
     from .ssp import read_ssd, validate
     validate(read_ssd(), fmus)          # the wiring, checked before anything runs
+    wiring = resolve(scenario.controller, fmus)
+    mrsmc = uses_mrsmc(wiring)
+    if not mrsmc:
+        for s in strategies:
+            system_for(s, controller=wiring)           # refuses amd-oracle before any run
+        controller_start_values(scenario, wiring)      # refuses bad gains and limits
     out_dir.mkdir(parents=True, exist_ok=True)
     a_g = scenario.ground_acceleration()
     summary = plant_summary(fmus["plant"], scenario.sets.get("plant", {}))
@@ -281,7 +321,10 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path,
                      "record_dt_s": scenario.record.dt, "record_pga_m_s2": scenario.record.pga,
                      "pga_m_s2": scenario.pga, "duration_s": scenario.duration,
                      "step_s": scenario.step, "sets": scenario.sets, "gains": scenario.gains,
-                     "gain_values": scenario.gain_values.__dict__,
+                     "controller": wiring.label,
+                     "controller_inputs": wiring.sources,
+                     "gain_values": (scenario.gain_values.__dict__ if mrsmc
+                                     else controller_start_values(scenario, wiring)),
                      "force_limit_N": scenario.force_limit or None,
                      "stroke_limit_m": scenario.stroke_limit or None,
                      "observer": scenario.observer, "noise_rms_m_s2": scenario.noise_rms,
@@ -293,7 +336,7 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path,
     results = {}
     active = [s for s in strategies if STRATEGIES[s] == "amd"]
     allow = False
-    if active:
+    if active and mrsmc:
         metrics["gains"] = gain_diagnosis(scenario, fmus)
         allow = not metrics["gains"]["stable"]
         if allow and progress:
@@ -302,7 +345,7 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path,
     for strategy in strategies:
         try:
             res = run_strategy(fmus, scenario, strategy, a_g, summary["parameters"], progress,
-                               allow_unstable=allow)
+                               allow_unstable=allow, wiring=wiring)
         except MasterError as exc:
             write_csv(out_dir / f"{strategy}.csv", exc.partial)
             metrics["runs"][strategy] = {"failed": str(exc), "steps": exc.partial.steps_done}
@@ -357,7 +400,8 @@ def write_report(metrics: dict, out_dir: Path) -> Path:
     lines = [f"# amd-cosim run: {sc['record']} at {sc['pga_m_s2']:g} m/s2", "",
              f"- record: {sc['record_source']} (dt {sc['record_dt_s']:g} s, peak "
              f"{sc['record_pga_m_s2']:.4g} m/s2), scaled to {sc['pga_m_s2']:g} m/s2",
-             f"- {sc['duration_s']:g} s at {1 / sc['step_s']:g} Hz; gains `{sc['gains']}` "
+             f"- {sc['duration_s']:g} s at {1 / sc['step_s']:g} Hz; controller "
+             f"`{sc.get('controller', 'mrsmc')}`, gains `{sc['gains']}` "
              f"{sc['gain_values']}; observer `{sc['observer']}`; sensor noise "
              f"{sc['noise_rms_m_s2']:g} m/s2 RMS",
              f"- {sc['one_step_delay']}", ""]
@@ -381,7 +425,7 @@ def write_report(metrics: dict, out_dir: Path) -> Path:
                      + " | " + ", ".join(f"{v:.4g}" for v in r["l2_drift_m"])
                      + f" | {st} | {fo} | {div} | {r['wall_s']:.2f} | "
                      f"{r['timing']['real_time_factor']:.1f} |")
-    for key, title in (("table3", "Table 3 (MRSMC with the UKF) beside the paper"),
+    for key, title in (("table3", f"Table 3 (amd: {sc.get('controller', 'mrsmc')}) beside the paper"),
                        ("table3_oracle", "Table 3 with the true states (amd-oracle)")):
         t = table3_lines(metrics, key)
         if t:

@@ -157,14 +157,86 @@ def validate(desc: SystemDescription, fmus: dict[str, Path]) -> None:
                 raise SystemStructureError(f"input {c.name}.{name} is not connected in {desc.name}")
 
 
-def export_ssp(out: Path, fmus: dict[str, Path], ssd: Path = SSD_PATH) -> Path:
-    """Write an ``.ssp`` archive: SystemStructure.ssd and resources/<fmu>.fmu."""
-    desc = read_ssd(ssd)
+def with_controller(ssd_text: bytes, wiring, parameters: dict) -> bytes:
+    """``system.ssd`` with its controller replaced by a resolved ``ControllerWiring``.
+
+    The controller component points at the chosen FMU, declares the connectors the
+    wiring uses (units from the FMU), binds ``parameters``; its inputs are connected by
+    name; the estimator and its connections go when the controller takes none of its outputs.
+    """
+    for prefix, uri in NS.items():
+        if prefix != "amd":
+            ET.register_namespace(prefix, uri)
+    root = ET.fromstring(ssd_text)
+    system = root.find("ssd:System", NS)
+    elements = system.find("ssd:Elements", NS)
+    connections = system.find("ssd:Connections", NS)
+    comps = {el.get("name"): el for el in elements.findall("ssd:Component", NS)}
+    ctrl = comps["controller"]
+    ctrl.set("source", f"resources/{wiring.path.stem}.fmu")
+    from .controllers import ports
+    mine = ports(wiring.path)
+    for child in list(ctrl):
+        ctrl.remove(child)
+    conns = ET.SubElement(ctrl, f"{{{NS['ssd']}}}Connectors")
+    for name, kind in [(n, "input") for n in wiring.sources] + [("U", "output")]:
+        con = ET.SubElement(conns, f"{{{NS['ssd']}}}Connector", name=name, kind=kind)
+        p = mine[name]
+        typ = ET.SubElement(con, f"{{{NS['ssc']}}}{p.type}")
+        if p.unit:
+            typ.set("unit", p.unit)
+    if parameters:
+        tag = lambda t, ns="ssd": f"{{{NS[ns]}}}{t}"
+        b = ET.SubElement(ET.SubElement(ctrl, tag("ParameterBindings")), tag("ParameterBinding"))
+        pset = ET.SubElement(ET.SubElement(b, tag("ParameterValues")), tag("ParameterSet", "ssv"),
+                             version="1.0", name="controller")
+        plist = ET.SubElement(pset, tag("Parameters", "ssv"))
+        for name, value in parameters.items():
+            kind = {bool: "Boolean", int: "Integer", str: "String"}.get(type(value), "Real")
+            text = str(value).lower() if kind == "Boolean" else str(value)
+            ET.SubElement(ET.SubElement(plist, tag("Parameter", "ssv"), name=name),
+                          tag(kind, "ssv"), value=text)
+    dropped = set() if wiring.needs_estimator else {"estimator"}
+    for name in dropped:
+        elements.remove(comps[name])
+    for c in list(connections):
+        if (c.get("endElement") == "controller" and c.get("startElement") != "controller") or \
+                c.get("startElement") in dropped or c.get("endElement") in dropped:
+            connections.remove(c)
+    for name, src in wiring.sources.items():
+        si, sv = src.split(".", 1)
+        ET.SubElement(connections, f"{{{NS['ssd']}}}Connection", startElement=si,
+                      startConnector=sv, endElement="controller", endConnector=name)
+    return ET.tostring(root, encoding="utf-8", xml_declaration=True)
+
+
+def export_ssp(out: Path, fmus: dict[str, Path], ssd: Path = SSD_PATH,
+               controller: str = "mrsmc") -> Path:
+    """Write an ``.ssp`` archive: SystemStructure.ssd and resources/<fmu>.fmu.
+
+    ``controller`` (a registry name or a controller ``.fmu``) replaces the SSD's MRSMC.
+    """
+    import tempfile
+    from .controllers import gain_values, resolve
+    text = Path(ssd).read_bytes()
+    fmus = dict(fmus)
+    if controller != "mrsmc":
+        wiring = resolve(controller, fmus)
+        params = gain_values(wiring, "default")
+        if wiring.spec is not None and wiring.spec.noise_parameter:
+            params[wiring.spec.noise_parameter] = read_ssd(ssd).component("plant").parameters.get(
+                "noise_rms", 0.05)
+        text = with_controller(text, wiring, params)
+        fmus[wiring.path.stem] = wiring.path
+    with tempfile.TemporaryDirectory(prefix="amd_ssd_") as tmp:
+        path = Path(tmp) / "SystemStructure.ssd"
+        path.write_bytes(text)
+        desc = read_ssd(path)
     validate(desc, fmus)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as z:
-        z.write(ssd, "SystemStructure.ssd")
+        z.writestr("SystemStructure.ssd", text)
         for c in desc.components:
             z.write(fmus[c.fmu], c.source)
     return out

@@ -71,7 +71,8 @@ class System:
     final: dict[str, list[str]] = field(default_factory=dict)   # read once, after the last step
 
 
-def system_for(strategy: str, ssd=None, ground_motion_fmu: bool = False) -> System:
+def system_for(strategy: str, ssd=None, ground_motion_fmu: bool = False,
+               controller=None) -> System:
     """The wiring of one strategy, read from ``system.ssd``.
 
     ``amd`` is the SSD's system. Unless ``ground_motion_fmu``, the orchestrator
@@ -79,6 +80,11 @@ def system_for(strategy: str, ssd=None, ground_motion_fmu: bool = False) -> Syst
     same values, one FMU fewer per step). ``none`` and ``tmd`` keep the plant
     (and the ground motion); ``amd-oracle`` connects the plant's true states to
     the controller inputs of the same names without the ``est_`` prefix.
+
+    ``controller`` (a ``controllers.ControllerWiring``) replaces the SSD's
+    controller in ``amd``: its inputs are wired by name, its U drives the plant
+    (and the estimator), and the estimator is left out when the controller takes
+    none of its outputs.
     """
     from .ssp import read_ssd
     desc = read_ssd() if ssd is None else ssd
@@ -101,6 +107,27 @@ def system_for(strategy: str, ssd=None, ground_motion_fmu: bool = False) -> Syst
     if strategy in ("none", "tmd"):
         inst, conns, ext = wiring({"plant", *gm})
         return System(inst, conns, ext, {"plant.U"}, {"plant": PLANT_RECORD})
+    if strategy == "amd" and controller is not None:
+        keep = {"plant", "controller", *gm} | ({"estimator"} if controller.needs_estimator else set())
+        inst, conns, ext = wiring(keep)
+        inst = [(n, controller.fmu_key if n == "controller" else f) for n, f in inst]
+        conns = [(src, dst) for src, dst in conns if not dst.startswith("controller.")]
+        ext = {dst: sig for dst, sig in ext.items() if not dst.startswith("controller.")}
+        for name, src in controller.sources.items():
+            if src.split(".")[0] in gm and not keep_gm:
+                ext[f"controller.{name}"] = "a_g"
+            else:
+                conns.append((src, f"controller.{name}"))
+        record = {"plant": PLANT_LOOP_RECORD, "controller": controller.record}
+        final = {"plant": PLANT_FINAL, "controller": controller.final}
+        if "estimator" in keep:
+            record["estimator"] = ESTIMATOR_LOOP_RECORD
+            final["estimator"] = ESTIMATOR_FINAL
+        return System(inst, conns, ext, set(), record, final)
+    if strategy == "amd-oracle" and controller is not None and not (
+            controller.spec is not None and controller.spec.oracle):
+        raise ValueError(f"--strategies amd-oracle: feeds the true states in place of the MRSMC's "
+                         f"estimates; not defined for --controller {controller.label}")
     if strategy == "amd":
         inst, conns, ext = wiring({c.name for c in desc.components})
         return System(inst, conns, ext, set(),

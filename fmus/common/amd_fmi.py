@@ -24,6 +24,7 @@ modules import :class:`AmdSlave` under the name ``Fmi2Slave``.
 from __future__ import annotations
 
 import copy
+import math
 import hashlib
 import importlib
 import os
@@ -47,6 +48,7 @@ UNIT_DEFINITIONS = {
     "m": {"m": 1},
     "m/s": {"m": 1, "s": -1},
     "m/s2": {"m": 1, "s": -2},
+    "m2/s3": {"m": 2, "s": -3},
     "N": {"kg": 1, "m": 1, "s": -2},
     "kg": {"kg": 1},
     "N/m": {"kg": 1, "s": -2},
@@ -401,6 +403,20 @@ def declare_model_parameters(slave: AmdSlave, core, per_story_boucwen: bool,
                description="damper stiffness used when damper_design = manual" + role)
     slave.port("c_a_manual", PARAMETER, unit="N.s/m", start=0.0,
                description="damper damping used when damper_design = manual" + role)
+
+
+def declare_actuator_limits(slave: AmdSlave, stroke_source: str = "") -> None:
+    """``force_limit`` and ``stroke_limit`` (0: unlimited), shared by the controllers."""
+    slave.port("force_limit", PARAMETER, unit="N", start=0.0,
+               description="actuator force limit |U| <= force_limit (0: unlimited)")
+    slave.port("stroke_limit", PARAMETER, unit="m", start=0.0,
+               description=f"beyond {stroke_source}|x_4| > stroke_limit U does not push the damper "
+                           "further out (0: unlimited)")
+
+
+def actuator_limit(value) -> float:
+    """A limit parameter as the core takes it: 0 -> inf (unlimited)."""
+    return math.inf if float(value) == 0 else float(value)
 
 
 def model_from_parameters(slave: AmdSlave, core, per_story_boucwen: bool):

@@ -12,15 +12,15 @@ At initialisation the eigenvalues of the linearised zero dynamics on S = 0 are
 computed; unstable gains are refused with a message that explains why and
 names the remedy, unless ``allow_unstable`` is set.
 """
-import math
 from pathlib import Path
 
 import numpy as np
 from pythonfmu.enums import Fmi2Status
 
 from amd_controller_fmi import AmdSlave as Fmi2Slave
-from amd_controller_fmi import (CALCULATED, INPUT, OUTPUT, PARAMETER, declare_model_parameters,
-                                import_core, model_from_parameters)
+from amd_controller_fmi import (CALCULATED, INPUT, OUTPUT, PARAMETER, actuator_limit,
+                                declare_actuator_limits, declare_model_parameters, import_core,
+                                model_from_parameters)
 
 core = import_core(Path(__file__).parent, "amd_controller_physics")
 
@@ -56,11 +56,7 @@ class AmdController(Fmi2Slave):
         for name, unit, text in _GAINS:
             self.port(name, PARAMETER, unit=unit, start=float(getattr(default, name)),
                       description=text)
-        self.port("force_limit", PARAMETER, unit="N", start=0.0,
-                  description="actuator force limit |U| <= force_limit (0: unlimited)")
-        self.port("stroke_limit", PARAMETER, unit="m", start=0.0,
-                  description="beyond |x_4| > stroke_limit U does not push the damper further "
-                              "out (0: unlimited)")
+        declare_actuator_limits(self)
         self.port("allow_unstable", PARAMETER, bool, start=False,
                   description="run even if the zero dynamics on S = 0 are unstable (experts)")
         self.port("substeps", PARAMETER, int, start=1,
@@ -103,9 +99,8 @@ class AmdController(Fmi2Slave):
     def initialize(self):
         model = model_from_parameters(self, core, per_story_boucwen=False)
         gains = core.GainSet(**{name: float(getattr(self, name)) for name, _, _ in _GAINS})
-        limit = lambda v: math.inf if float(v) == 0 else float(v)
-        self._ctrl = core.MRSMC(model, gains, force_limit=limit(self.force_limit),
-                                stroke_limit=limit(self.stroke_limit),
+        self._ctrl = core.MRSMC(model, gains, force_limit=actuator_limit(self.force_limit),
+                                stroke_limit=actuator_limit(self.stroke_limit),
                                 allow_unstable=bool(self.allow_unstable),
                                 substeps=int(self.substeps))
         self.saturated_steps = 0

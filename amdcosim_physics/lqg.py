@@ -1,0 +1,335 @@
+"""LQG (H2) acceleration-feedback control of the active mass damper.
+
+The classical baseline of the structural-control benchmarks (Spencer, Dyke and
+Deoskar 1998; Ohtori et al. 2004): a linear-quadratic regulator on the
+linearised frame, fed by a steady-state Kalman filter of the four measured
+absolute accelerations, both designed for the sampled (1 kHz) loop.
+
+Linear model, derived from the core
+-----------------------------------
+State q = (x_1, x_2, x_3, x_4, dx_1, dx_2, dx_3, dx_4), inputs U (N) and a_g
+(m/s2). Before yield the Bouc-Wen state starts from z = 0 with
+dz_i/dy_i = A_i / Dy_i (eq. 6b: the beta and gamma terms carry |z|^(n-1)),
+so z_i = A_i y_i / Dy_i and the story force (eq. 6a)
+
+    F_i = c_i dy_i + alpha_i k_i y_i + (1 - alpha_i) k_i Dy_i z_i
+        = c_i dy_i + k_i (alpha_i + (1 - alpha_i) A_i) y_i
+
+has the pre-yield stiffness k_i (alpha_i + (1 - alpha_i) A_i)
+(``StructureParameters.initial_stiffness``). :func:`linear_model` does not
+re-derive the equations of motion: it evaluates the core's right-hand side
+(``state_derivative``, configuration amd) on q lifted to the full state with
+z_i = A_i y_i / Dy_i. Rows 0..7 of that right-hand side are linear in the
+state, so the columns are exact:
+
+    dq/dt = A q + B_u U + B_g a_g.
+
+Measurements: floor i's absolute acceleration ddx_i + a_g and the damper
+mass's ddx_3 + ddx_4 + a_g, i.e. y = C q + D_u U + D_g a_g with C, D_u, D_g
+from the acceleration rows of the same right-hand side. D_g = 0: in the
+inertial frame Newton's law (m (ddx + a_g) = forces of x, dx, U) leaves no
+direct path from a_g to an absolute acceleration; the code computes D_g and
+checks it. D_u != 0: U acts on the damper mass and floor 3 at once.
+
+Sampled model
+-------------
+The master holds U_k over [t_k, t_k+1) (zero-order hold; U computed at step k
+acts over step k+1) and the plant reports its accelerations at t_k+1 with the
+U_k that acted: y_k+1 = C q_k+1 + D_u U_k + v_k+1, v the sensor noise (plant
+``noise_rms``, variance per sample R = noise_rms^2 I). With
+exp([[A, B_u], [0, 0]] h) = [[A_d, B_d], [0, I]],
+
+    q_k+1 = A_d q_k + B_d U_k + w_k,   E[w w'] = Q_d = int_0^h e^(A s) B_g S_g B_g' e^(A' s) ds
+
+where a_g is taken as white noise of intensity S_g (m2/s3) and Q_d comes
+from Van Loan's matrix exponential.
+
+Design (computed at construction, from the model, weights and noise; no tables)
+-------------------------------------------------------------------------------
+Regulator: minimise sum_k h (q_k' Q q_k + (U_k / W)^2), W the building's
+weight (m_1 + m_2 + m_3) g, with
+
+    q' Q q = q_d sum_i (y_i / Dy_i)^2 + q_v sum_i (dy_i / (omega_1 Dy_i))^2
+             + q_s (x_4 / Dy_3)^2
+
+(``drift_weight``, ``velocity_weight``, ``stroke_weight``; y_i the
+interstory drifts, omega_1 the bare frame's first circular frequency).
+With u = U / W and B_s = W B_d (scaled for a well-conditioned Riccati
+equation), ``scipy.linalg.solve_discrete_are(A_d, B_s, h Q, h)`` gives P and
+U_k = -K q_k with K = W (h + B_s' P B_s)^-1 B_s' P A_d.
+
+Filter: the steady-state Kalman filter in its "current" form (measurement
+update with y_k+1 before U_k+1 is computed, so no extra delay):
+
+    prediction  q^-_k+1 = A_d q^+_k + B_d U_k
+    update      q^+_k+1 = q^-_k+1 + L (y_k+1 - C q^-_k+1 - D_u U_k)
+
+with P^- from ``solve_discrete_are(A_d', C', Q_d, R)`` and
+L = P^- C' (C P^- C' + R)^-1. By separation the closed loop's eigenvalues are
+those of A_d - B_d K (regulator) and A_d - L C A_d (estimation error); the
+tests build the closed loop from the running controller and compare.
+
+Limits and safety
+-----------------
+The force clip and the stroke guard of :mod:`.actuator` act on U, the stroke
+guard on the filter's estimate of x_4 and dx_4; the filter predicts with the
+U actually applied. A measurement that is not finite is refused (no update,
+counted in ``refused_measurements``); should U ever become non-finite, the
+controller outputs 0 and restarts the filter from rest. These parts depend on
+no estimator; a supervisor (safe mode, health input) plugs in at
+:meth:`LQGController.command`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .actuator import check_limits, limit_force
+from .dynamics import PlantModel, njit, state_derivative
+from .modal import natural_frequencies
+from .parameters import Configuration, ParameterError
+
+G = 9.80665
+N_LINEAR = 8
+N_MEASUREMENTS = 4
+#: drift operator: y = DRIFT @ q (interstory drifts from the floor displacements)
+DRIFT = np.zeros((3, N_LINEAR))
+DRIFT[0, 0] = 1.0
+DRIFT[1, 0], DRIFT[1, 1] = -1.0, 1.0
+DRIFT[2, 1], DRIFT[2, 2] = -1.0, 1.0
+#: absolute accelerations from the relative ones: floors 1..3, damper mass (floor 3 + x_4)
+_ABS = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 1.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class LinearModel:
+    """dq/dt = A q + B_u U + B_g a_g; y = C q + D_u U + D_g a_g (the 4 absolute accelerations)."""
+
+    A: np.ndarray
+    B_u: np.ndarray
+    B_g: np.ndarray
+    C: np.ndarray
+    D_u: np.ndarray
+    D_g: np.ndarray
+
+
+def linear_model(model: PlantModel) -> LinearModel:
+    """The frame with its damper at the pre-yield stiffness, from the core's right-hand side."""
+    s = model.structure
+    p = model.parameters()
+    config = Configuration.AMD.code
+    # lift q to the full state: z_i = A_i y_i / Dy_i (the pre-yield branch of eq. 6b)
+    lift = np.zeros((11, N_LINEAR))
+    lift[:N_LINEAR] = np.eye(N_LINEAR)
+    lift[8:11] = (s.A / s.Dy)[:, None] * DRIFT
+    A = np.column_stack([state_derivative(lift[:, j], 0.0, 0.0, p, config)[:N_LINEAR]
+                         for j in range(N_LINEAR)])
+    zero = np.zeros(11)
+    B_u = state_derivative(zero, 0.0, 1.0, p, config)[:N_LINEAR]
+    B_g = state_derivative(zero, 1.0, 0.0, p, config)[:N_LINEAR]
+    C = _ABS @ A[4:8]
+    D_u = _ABS @ B_u[4:8]
+    D_g = _ABS @ B_g[4:8] + 1.0
+    if np.max(np.abs(D_g)) > 1e-9:
+        raise AssertionError(f"absolute accelerations with a direct a_g term {D_g}")
+    return LinearModel(A, B_u, B_g, C, D_u, np.zeros(N_MEASUREMENTS))
+
+
+def discretise(lin: LinearModel, h: float, ground_intensity: float):
+    """(A_d, B_d, Q_d): zero-order hold of U over h, and a_g as white noise of intensity S_g."""
+    from scipy.linalg import expm
+    n = N_LINEAR
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n] = lin.A
+    M[:n, n] = lin.B_u
+    E = expm(M * h)
+    A_d, B_d = E[:n, :n], E[:n, n]
+    # Van Loan: expm([[-A, G S G'], [0, A']] h) = [[., F12], [0, F22]], Q_d = F22' F12
+    V = np.zeros((2 * n, 2 * n))
+    V[:n, :n] = -lin.A
+    V[:n, n:] = ground_intensity * np.outer(lin.B_g, lin.B_g)
+    V[n:, n:] = lin.A.T
+    F = expm(V * h)
+    Q_d = F[n:, n:].T @ F[:n, n:]
+    return A_d, B_d, 0.5 * (Q_d + Q_d.T)
+
+
+@dataclass(frozen=True)
+class LQGWeights:
+    """Regulator weights (dimensionless, see the module doc) and the filter's noise model."""
+
+    drift_weight: float = 1.0           # q_d on (y_i / Dy_i)^2
+    velocity_weight: float = 0.0        # q_v on (dy_i / (omega_1 Dy_i))^2
+    stroke_weight: float = 0.0          # q_s on (x_4 / Dy_3)^2
+    ground_intensity: float = 0.1       # S_g, m2/s3: a_g as white process noise
+    noise_rms: float = 0.05             # m/s2: the plant's sensor noise per sample
+
+    def validate(self) -> "LQGWeights":
+        for name, v in asdict(self).items():
+            if not math.isfinite(v):
+                raise ParameterError(f"{name} = {v!r} is not a finite number")
+        for name in ("drift_weight", "velocity_weight", "stroke_weight"):
+            if getattr(self, name) < 0:
+                raise ParameterError(f"{name} = {getattr(self, name)!r}: must be >= 0")
+        if self.drift_weight + self.velocity_weight + self.stroke_weight <= 0:
+            raise ParameterError("drift_weight, velocity_weight, stroke_weight: at least one > 0")
+        if not self.ground_intensity > 0:
+            raise ParameterError(f"ground_intensity = {self.ground_intensity!r}: must be > 0 (m2/s3)")
+        if not self.noise_rms > 0:
+            raise ParameterError(f"noise_rms = {self.noise_rms!r}: the Kalman filter needs "
+                                 "a sensor noise > 0 (m/s2)")
+        return self
+
+
+@dataclass(frozen=True)
+class LQGDesign:
+    """The sampled model and the gains: U_k = -K q^+_k, filter gain L (current form)."""
+
+    h: float
+    linear: LinearModel
+    A_d: np.ndarray
+    B_d: np.ndarray
+    Q_d: np.ndarray
+    R: np.ndarray
+    K: np.ndarray
+    L: np.ndarray
+    regulator_poles: np.ndarray
+    estimator_poles: np.ndarray
+
+    @property
+    def poles(self) -> np.ndarray:
+        return np.concatenate([self.regulator_poles, self.estimator_poles])
+
+
+def state_weight(model: PlantModel, weights: LQGWeights) -> np.ndarray:
+    """Q of the regulator's cost q' Q q (module doc)."""
+    s = model.structure
+    omega_1 = float(natural_frequencies(s)[0][0])
+    Q = np.zeros((N_LINEAR, N_LINEAR))
+    for i in range(3):
+        d = DRIFT[i] / s.Dy[i]
+        Q += weights.drift_weight * np.outer(d, d)
+        v = np.zeros(N_LINEAR)
+        v[4:8] = DRIFT[i, :4] / (omega_1 * s.Dy[i])
+        Q += weights.velocity_weight * np.outer(v, v)
+    Q[3, 3] += weights.stroke_weight / s.Dy[2] ** 2
+    return Q
+
+
+def design_lqg(model: PlantModel, weights: LQGWeights, h: float) -> LQGDesign:
+    """Regulator and steady-state Kalman filter for the loop sampled at h (module doc)."""
+    from scipy.linalg import solve_discrete_are
+    weights.validate()
+    if not (math.isfinite(h) and h > 0):
+        raise ParameterError(f"step = {h!r}: the design step must be > 0 (s)")
+    lin = linear_model(model)
+    A_d, B_d, Q_d = discretise(lin, h, weights.ground_intensity)
+    W = float(np.sum(model.structure.m)) * G
+    # regulator on u = U / W (scaled so that the Riccati equation is well conditioned)
+    Bs = (B_d * W)[:, None]
+    Q = state_weight(model, weights) * h
+    Rr = np.array([[h]])
+    P = solve_discrete_are(A_d, Bs, Q, Rr)
+    Ks = np.linalg.solve(Rr + Bs.T @ P @ Bs, Bs.T @ P @ A_d)
+    K = (W * Ks).ravel()
+    R = np.eye(N_MEASUREMENTS) * weights.noise_rms ** 2
+    Pm = solve_discrete_are(A_d.T, lin.C.T, Q_d, R)
+    L = Pm @ lin.C.T @ np.linalg.inv(lin.C @ Pm @ lin.C.T + R)
+    reg = np.linalg.eigvals(A_d - np.outer(B_d, K))
+    est = np.linalg.eigvals(A_d - L @ lin.C @ A_d)
+    return LQGDesign(h, lin, A_d, B_d, Q_d, R, K, L, reg, est)
+
+
+@njit(cache=True)
+def _update(xp, y, u_prev, C, D_u, L, K, xf, innov):
+    """Measurement update xf = xp + L (y - C xp - D_u u_prev); returns -K xf."""
+    n = xp.shape[0]
+    m = y.shape[0]
+    for i in range(m):
+        r = y[i] - D_u[i] * u_prev
+        for j in range(n):
+            r -= C[i, j] * xp[j]
+        innov[i] = r
+    U = 0.0
+    for j in range(n):
+        v = xp[j]
+        for i in range(m):
+            v += L[j, i] * innov[i]
+        xf[j] = v
+        U -= K[j] * v
+    return U
+
+
+@njit(cache=True)
+def _predict(xf, U, A_d, B_d, xp):
+    """xp = A_d xf + B_d U."""
+    n = xf.shape[0]
+    for i in range(n):
+        v = B_d[i] * U
+        for j in range(n):
+            v += A_d[i, j] * xf[j]
+        xp[i] = v
+
+
+class LQGController:
+    """The running LQG controller: one :meth:`step` per communication step.
+
+    :meth:`step` takes the four measured absolute accelerations at t_k+1
+    (floors 1..3, damper mass; they carry the U_k that acted over the step)
+    and returns U_k+1, to be held over the next step.
+    """
+
+    def __init__(self, nominal: PlantModel, weights: LQGWeights, step: float,
+                 force_limit: float = math.inf, stroke_limit: float = math.inf):
+        check_limits(nominal, force_limit, stroke_limit)
+        self.model = nominal
+        self.weights = weights
+        self.design = d = design_lqg(nominal, weights, step)
+        self.h = float(step)
+        self.force_limit = float(force_limit)
+        self.stroke_limit = float(stroke_limit)
+        self._k_a, self._c_a = float(nominal.damper.k_a), float(nominal.damper.c_a)
+        self._C = np.ascontiguousarray(d.linear.C)
+        self._D_u = np.ascontiguousarray(d.linear.D_u)
+        self._L = np.ascontiguousarray(d.L)
+        self._K = np.ascontiguousarray(d.K)
+        self._A_d = np.ascontiguousarray(d.A_d)
+        self._B_d = np.ascontiguousarray(d.B_d)
+        self.x_pred = np.zeros(N_LINEAR)
+        self.x_filt = np.zeros(N_LINEAR)
+        self._innov = np.zeros(N_MEASUREMENTS)
+        self.U = 0.0
+        self.U_unlimited = 0.0
+        self.saturation = 0
+        self.refused_measurements = 0
+        self.restarts = 0
+
+    def step(self, y: np.ndarray) -> float:
+        """Update with y_k+1 (4 values, m/s2), compute and limit U_k+1, predict; returns U."""
+        u_prev = self.U
+        if math.isfinite(y[0] + y[1] + y[2] + y[3]):
+            U = _update(self.x_pred, y, u_prev, self._C, self._D_u, self._L, self._K,
+                        self.x_filt, self._innov)
+        else:                                    # refused: keep the prediction
+            self.refused_measurements += 1
+            self.x_filt[:] = self.x_pred
+            U = -float(self._K @ self.x_filt)
+        U = self.command(U)
+        _predict(self.x_filt, U, self._A_d, self._B_d, self.x_pred)
+        return U
+
+    def command(self, U_unlimited: float) -> float:
+        """The limits (and the place of a supervisor): U_unlimited -> applied U, always finite."""
+        self.U_unlimited = U_unlimited
+        if not math.isfinite(U_unlimited):
+            self.restarts += 1
+            self.x_filt[:] = 0.0
+            self.U = 0.0
+            self.saturation = 0
+            return 0.0
+        U, self.saturation = limit_force(U_unlimited, self.x_filt[3], self.x_filt[7], self._k_a,
+                                         self._c_a, self.force_limit, self.stroke_limit)
+        self.U = U
+        return U
