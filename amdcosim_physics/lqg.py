@@ -49,10 +49,10 @@ Design (computed at construction, from the model, weights and noise; no tables)
 Regulator: minimise sum_k h (q_k' Q q_k + (U_k / W)^2), W the building's
 weight (m_1 + m_2 + m_3) g, with
 
-    q' Q q = q_d sum_i (y_i / Dy_i)^2 + q_v sum_i (dy_i / (omega_1 Dy_i))^2
+    q' Q q = sum_i q_i (y_i / Dy_i)^2 + q_v sum_i (dy_i / (omega_1 Dy_i))^2
              + q_s (x_4 / Dy_3)^2
 
-(``drift_weight``, ``velocity_weight``, ``stroke_weight``; y_i the
+(``drift_weight_1..3``, ``velocity_weight``, ``stroke_weight``; y_i the
 interstory drifts, omega_1 the bare frame's first circular frequency).
 With u = U / W and B_s = W B_d (scaled for a well-conditioned Riccati
 equation), ``scipy.linalg.solve_discrete_are(A_d, B_s, h Q, h)`` gives P and
@@ -160,7 +160,9 @@ def discretise(lin: LinearModel, h: float, ground_intensity: float):
 class LQGWeights:
     """Regulator weights (dimensionless, see the module doc) and the filter's noise model."""
 
-    drift_weight: float = 1.0           # q_d on (y_i / Dy_i)^2
+    drift_weight_1: float = 0.15        # q_1 on (y_1 / Dy_1)^2
+    drift_weight_2: float = 0.06        # q_2 on (y_2 / Dy_2)^2
+    drift_weight_3: float = 0.0         # q_3 on (y_3 / Dy_3)^2
     velocity_weight: float = 0.0        # q_v on (dy_i / (omega_1 Dy_i))^2
     stroke_weight: float = 0.0          # q_s on (x_4 / Dy_3)^2
     ground_intensity: float = 0.1       # S_g, m2/s3: a_g as white process noise
@@ -170,11 +172,12 @@ class LQGWeights:
         for name, v in asdict(self).items():
             if not math.isfinite(v):
                 raise ParameterError(f"{name} = {v!r} is not a finite number")
-        for name in ("drift_weight", "velocity_weight", "stroke_weight"):
+        names = [f"drift_weight_{i}" for i in (1, 2, 3)] + ["velocity_weight", "stroke_weight"]
+        for name in names:
             if getattr(self, name) < 0:
                 raise ParameterError(f"{name} = {getattr(self, name)!r}: must be >= 0")
-        if self.drift_weight + self.velocity_weight + self.stroke_weight <= 0:
-            raise ParameterError("drift_weight, velocity_weight, stroke_weight: at least one > 0")
+        if sum(getattr(self, n) for n in names) <= 0:
+            raise ParameterError(", ".join(names) + ": at least one must be > 0")
         if not self.ground_intensity > 0:
             raise ParameterError(f"ground_intensity = {self.ground_intensity!r}: must be > 0 (m2/s3)")
         if not self.noise_rms > 0:
@@ -208,9 +211,10 @@ def state_weight(model: PlantModel, weights: LQGWeights) -> np.ndarray:
     s = model.structure
     omega_1 = float(natural_frequencies(s)[0][0])
     Q = np.zeros((N_LINEAR, N_LINEAR))
+    q = (weights.drift_weight_1, weights.drift_weight_2, weights.drift_weight_3)
     for i in range(3):
         d = DRIFT[i] / s.Dy[i]
-        Q += weights.drift_weight * np.outer(d, d)
+        Q += q[i] * np.outer(d, d)
         v = np.zeros(N_LINEAR)
         v[4:8] = DRIFT[i, :4] / (omega_1 * s.Dy[i])
         Q += weights.velocity_weight * np.outer(v, v)

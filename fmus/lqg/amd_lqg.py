@@ -23,7 +23,9 @@ core = import_core(Path(__file__).parent, "amd_lqg_physics")
 _MEASUREMENTS = ("measured_acceleration_1", "measured_acceleration_2", "measured_acceleration_3",
                  "measured_damper_acceleration")
 _WEIGHTS = (
-    ("drift_weight", "1", "regulator weight q_d on (y_i / Dy_i)^2, y_i the interstory drifts"),
+    ("drift_weight_1", "1", "regulator weight q_1 on (y_1 / Dy_1)^2, y_1 the drift of story 1"),
+    ("drift_weight_2", "1", "regulator weight q_2 on (y_2 / Dy_2)^2"),
+    ("drift_weight_3", "1", "regulator weight q_3 on (y_3 / Dy_3)^2"),
     ("velocity_weight", "1", "regulator weight q_v on (dy_i / (omega_1 Dy_i))^2"),
     ("stroke_weight", "1", "regulator weight q_s on (x_4 / Dy_3)^2 (U weighted as (U / weight)^2)"),
     ("ground_intensity", "m2/s3", "intensity S_g of a_g taken as white process noise (Kalman filter)"),

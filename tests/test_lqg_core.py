@@ -1,0 +1,185 @@
+"""The LQG core against independent computations: the free-body equations written by
+hand, the pre-yield response of the nonlinear plant, the closed loop probed from the
+running controller on the plant, and the Lyapunov equation against simulated RMS."""
+import math
+
+import numpy as np
+import pytest
+from scipy.linalg import expm, solve_discrete_lyapunov
+
+from amdcosim_physics import (RESPONSE, LQGController, LQGWeights, ParameterError, PlantModel,
+                              PlantSimulator, design_lqg, linear_model, limit_force, paper_structure)
+
+H = 0.001
+
+
+def hand_matrices(model):
+    """The frame with the damper from the free-body diagrams, at k_i (alpha_i + (1-alpha_i) A_i)."""
+    s, d = model.structure, model.damper
+    ke = s.k * (s.alpha + (1 - s.alpha) * s.A)
+    m1, m2, m3, ma = *s.m, d.m_a
+    c, ka, ca = s.c, d.k_a, d.c_a
+    # forces F_i = c_i dy_i + ke_i y_i, y = (x1, x2 - x1, x3 - x2)
+    Dy = np.array([[1, 0, 0, 0], [-1, 1, 0, 0], [0, -1, 1, 0]], float)
+    Kf = np.diag(ke) @ Dy          # F (3) from displacements (4)
+    Cf = np.diag(c) @ Dy
+    fd = np.array([0, 0, 0, ka]), np.array([0, 0, 0, ca])
+    A = np.zeros((8, 8))
+    A[:4, 4:] = np.eye(4)
+    acc = np.zeros((4, 8))
+    acc[0] = np.concatenate([Kf[1] - Kf[0], Cf[1] - Cf[0]]) / m1
+    acc[1] = np.concatenate([Kf[2] - Kf[1], Cf[2] - Cf[1]]) / m2
+    acc[2] = np.concatenate([fd[0] - Kf[2], fd[1] - Cf[2]]) / m3
+    acc[3] = -np.concatenate([fd[0], fd[1]]) / ma - acc[2]
+    A[4:] = acc
+    Bu = np.array([0, 0, 0, 0, 0, 0, -1 / m3, 1 / ma + 1 / m3])
+    Bg = np.array([0, 0, 0, 0, -1, -1, -1, 0.0])
+    return A, Bu, Bg
+
+
+@pytest.fixture(scope="module")
+def odd_model():
+    """A model whose pre-yield stiffness differs from k (A != 1, alpha per story)."""
+    s = paper_structure().with_values(alpha=np.array([0.3, 0.5, 0.7]), A=np.array([1.3, 0.8, 1.1]))
+    return PlantModel.build(s, configuration="amd")
+
+
+def test_linear_model_is_the_free_body_frame_at_pre_yield_stiffness(odd_model):
+    lin = linear_model(odd_model)
+    A, Bu, Bg = hand_matrices(odd_model)
+    np.testing.assert_allclose(lin.A, A, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(lin.B_u, Bu, rtol=1e-12, atol=1e-20)
+    np.testing.assert_allclose(lin.B_g, Bg, rtol=1e-12)
+    # absolute accelerations: floors 1..3 and damper = relative + a_g; no direct a_g term
+    S = np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 1, 1]], float)
+    np.testing.assert_allclose(lin.C, S @ A[4:], rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(lin.D_u, S @ Bu[4:], rtol=1e-12, atol=1e-20)
+    np.testing.assert_array_equal(lin.D_g, np.zeros(4))
+    assert lin.D_u[3] == pytest.approx(1 / odd_model.damper.m_a)
+
+
+def test_pre_yield_response_of_the_bouc_wen_plant_matches_the_linear_model(odd_model):
+    """Far below yield the nonlinear plant (z from eq. 6b) follows the sampled linear model."""
+    rng = np.random.default_rng(3)
+    n = 3000
+    a_g = 1e-3 * rng.standard_normal(n)          # drifts of micrometres: |z| ~ 1e-4
+    U = 50.0 * rng.standard_normal(n)
+    lin = linear_model(odd_model)
+    M = np.zeros((10, 10))
+    M[:8, :8], M[:8, 8], M[:8, 9] = lin.A, lin.B_u, lin.B_g
+    E = expm(M * H)
+    sim = PlantSimulator(odd_model)
+    q = np.zeros(8)
+    worst = 0.0
+    for k in range(n):
+        sim.step(a_g[k], U[k], H)
+        q = E[:8, :8] @ q + E[:8, 8] * U[k] + E[:8, 9] * a_g[k]
+        y = lin.C @ q + lin.D_u * U[k]
+        worst = max(worst, np.max(np.abs(sim.x[:8] - q)) / np.max(np.abs(q[:4])),
+                    np.max(np.abs(sim.response[RESPONSE["abs_acceleration"]] - y)) / np.max(np.abs(y)))
+    assert worst < 1e-5
+
+
+def probe_closed_loop(model, weights):
+    """The closed loop's transition matrix, column by column, from the running controller
+    on the core's plant (alpha = 1: linear) with no noise and no limits.
+
+    State: the plant's x_1..x_4, dx_1..dx_4, the controller's prediction (8) and its U."""
+    ctrl = LQGController(model, weights, H)
+    sim = PlantSimulator(model)
+    n = 17
+    T = np.zeros((n, n))
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = 1.0
+        sim.x[:] = 0.0
+        sim.x[:8] = e[:8]
+        ctrl.x_pred[:] = e[8:16]
+        ctrl.U = e[16] * 1e5                 # U in units of 100 kN, for conditioning
+        sim.step(0.0, ctrl.U, H)
+        U = ctrl.step(sim.response[RESPONSE["measured_acceleration"]])
+        T[:, j] = np.concatenate([sim.x[:8], ctrl.x_pred, [U / 1e5]])
+    return T, ctrl.design
+
+
+@pytest.mark.parametrize("weights", [LQGWeights(), LQGWeights(drift_weight_1=1.0, drift_weight_2=1.0,
+                                                             drift_weight_3=1.0, velocity_weight=0.1,
+                                                             stroke_weight=1e-3, ground_intensity=1.0,
+                                                             noise_rms=0.02)])
+def test_design_poles_are_the_eigenvalues_of_the_probed_closed_loop(weights):
+    model = PlantModel.build(paper_structure().with_values(alpha=1.0), configuration="amd")
+    T, design = probe_closed_loop(model, weights)
+    eig = list(np.linalg.eigvals(T))
+    for p in design.poles:          # 16 design poles; the 17th eigenvalue (U's memory) is 0
+        i = int(np.argmin(np.abs(np.array(eig) - p)))
+        assert abs(eig[i] - p) < 1e-6, (p, eig[i])
+        eig.pop(i)
+    assert abs(eig[0]) < 1e-6
+    assert np.all(np.abs(design.poles) < 1)              # the design is stable
+    assert np.any(np.abs(design.regulator_poles - design.estimator_poles[:, None]) > 1e-3)
+
+
+def test_simulated_rms_under_white_noise_matches_the_lyapunov_solution():
+    """Linear plant (alpha = 1), a_g white (held over each step), sensor noise: the RMS
+    drifts of a long closed-loop run equal those of the discrete Lyapunov equation."""
+    model = PlantModel.build(paper_structure().with_values(alpha=1.0), configuration="amd")
+    w = LQGWeights(noise_rms=0.05)
+    ctrl = LQGController(model, w, H)
+    d = ctrl.design
+    lin = d.linear
+    M = np.zeros((10, 10))
+    M[:8, :8], M[:8, 8], M[:8, 9] = lin.A, lin.B_u, lin.B_g
+    E = expm(M * H)
+    Ad, Bu, Bg = E[:8, :8], E[:8, 8], E[:8, 9]
+    K, L, C = d.K, d.L, lin.C
+    # closed loop in (q_k, filtered estimate), U_k = -K xf_k; xf_k+1 = xp + L (y - C xp - D_u U_k)
+    Acl = np.block([[Ad, -np.outer(Bu, K)], [L @ C @ Ad, Ad - np.outer(Bu, K) - L @ C @ Ad]])
+    sigma_g, sigma_v = 1.0, w.noise_rms
+    Gg = np.concatenate([Bg, L @ C @ Bg])
+    Gv = np.vstack([np.zeros((8, 4)), L])
+    S = solve_discrete_lyapunov(Acl, sigma_g ** 2 * np.outer(Gg, Gg) + sigma_v ** 2 * Gv @ Gv.T)
+    Dr = np.array([[1, 0, 0, 0], [-1, 1, 0, 0], [0, -1, 1, 0]], float)
+    rms_theory = np.sqrt(np.diag(Dr @ S[:4, :4] @ Dr.T))
+    rms_u_theory = math.sqrt(K @ S[8:, 8:] @ K)
+    n = 300_000
+    rng = np.random.default_rng(11)
+    a_g = sigma_g * rng.standard_normal(n)
+    sim = PlantSimulator(model, noise_rms=sigma_v, noise_seed=5)
+    sl = RESPONSE["measured_acceleration"]
+    drift = np.empty((n, 3))
+    Us = np.empty(n)
+    U = 0.0
+    for k in range(n):
+        sim.step(a_g[k], U, H)
+        U = ctrl.step(sim.response[sl])
+        drift[k] = sim.response[RESPONSE["interstory_drift"]]
+        Us[k] = U
+    burn = 20_000
+    rms = np.sqrt(np.mean(drift[burn:] ** 2, axis=0))
+    np.testing.assert_allclose(rms, rms_theory, rtol=0.06)
+    assert np.sqrt(np.mean(Us[burn:] ** 2)) == pytest.approx(rms_u_theory, rel=0.06)
+
+
+def test_limits_and_the_finite_output_guarantee():
+    model = PlantModel.build(configuration="amd")
+    ctrl = LQGController(model, LQGWeights(), H, force_limit=1e3, stroke_limit=0.5)
+    U = ctrl.step(np.array([3.0, 4.0, 5.0, 9.0]))
+    assert abs(U) == 1e3 and ctrl.saturation & 1
+    U = ctrl.step(np.array([np.nan, 0.0, 0.0, 0.0]))
+    assert math.isfinite(U) and ctrl.refused_measurements == 1
+    assert ctrl.command(math.inf) == 0.0 and ctrl.restarts == 1
+    # the stroke guard: beyond the limit, U may not push the damper further out
+    ka, ca = model.damper.k_a, model.damper.c_a
+    assert limit_force(2e6, 0.6, 0.1, ka, ca, math.inf, 0.5) == (ka * 0.6 + ca * 0.1, 2)
+    assert limit_force(-5e5, 0.6, 0.1, ka, ca, math.inf, 0.5) == (-5e5, 0)
+    assert limit_force(-5e5, 0.4, 0.1, ka, ca, 2e5, 0.5) == (-2e5, 1)
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("drift_weight_1", -1.0, "drift_weight_1"), ("noise_rms", 0.0, "noise_rms"),
+    ("ground_intensity", math.nan, "ground_intensity")])
+def test_bad_weights_are_refused_by_name(field, value, match):
+    with pytest.raises(ParameterError, match=match):
+        design_lqg(PlantModel.build(configuration="amd"), LQGWeights(**{field: value}), H)
+    with pytest.raises(ParameterError, match="step"):
+        design_lqg(PlantModel.build(configuration="amd"), LQGWeights(), 0.0)
