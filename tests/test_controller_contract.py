@@ -1,0 +1,178 @@
+"""The controller contract: third-party controller FMUs (plain pythonfmu, built here, outside
+the package) run in the loop through ``--controller PATH.fmu``; wiring by name; the
+errors before the first step; the SSP export with the chosen controller."""
+import json
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from amd_cosim.controllers import CONTROLLERS, resolve
+from amd_cosim.ssp import read_ssd
+from amd_cosim.system import system_for
+
+EXE = str(Path(sys.executable).parent / "amd-cosim")
+
+#: a controller FMU as a third party would write it with pythonfmu alone: U = gain * (input)
+TEMPLATE = '''
+from xml.etree.ElementTree import SubElement
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+
+INPUTS = {inputs!r}          # name -> unit
+GAIN = {gain!r}
+
+
+class {cls}(Fmi2Slave):
+    author = "a third party"
+    description = "velocity feedback U = gain * (sum of the inputs)"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.gain = GAIN
+        self.U = 0.0
+        self.register_variable(Real("gain", causality=Fmi2Causality.parameter,
+                                    variability=Fmi2Variability.tunable))
+        for name in INPUTS:
+            setattr(self, name, 0.0)
+            self.register_variable(Real(name, causality=Fmi2Causality.input))
+        self.register_variable(Real("U", causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        self.U = self.gain * sum(getattr(self, n) for n in INPUTS)
+        return True
+
+    def to_xml(self, model_options=dict()):
+        root = super().to_xml(model_options)       # pythonfmu 0.7 writes no units: add them
+        units = dict(INPUTS, U="N", gain="N.s/m")
+        for sv in root.find("ModelVariables"):
+            sv.find("Real").set("unit", units[sv.get("name")])
+        defs = SubElement(root, "UnitDefinitions")
+        for u in sorted(set(units.values())):
+            SubElement(defs, "Unit", name=u)
+        root.remove(defs)
+        pos = [c.tag for c in root].index("CoSimulation") + 1
+        root.insert(pos, defs)
+        return root
+'''
+
+
+def build_controller(folder: Path, cls: str, inputs: dict, gain: float) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    script = folder / f"{cls.lower()}.py"
+    script.write_text(TEMPLATE.format(inputs=inputs, gain=gain, cls=cls))
+    p = subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(script), "-d",
+                        str(folder)], capture_output=True, text=True, cwd=folder)
+    assert p.returncode == 0, p.stdout + p.stderr
+    return folder / f"{cls}.fmu"
+
+
+@pytest.fixture(scope="module")
+def third_party(tmp_path_factory):
+    d = tmp_path_factory.mktemp("third_party")
+    return {
+        "velocity": build_controller(d / "v", "VelocityFeedback", {"est_velocity_3": "m/s"}, 2e6),
+        "acceleration": build_controller(d / "a", "AccelerationFeedback",
+                                         {"measured_acceleration_3": "m/s2"}, -2e4),
+        "bad": build_controller(d / "b", "BadController",
+                                {"est_velocity_3": "m/s2", "roof_drift": "m"}, 1.0),
+    }
+
+
+def run(*args, cwd=None):
+    return subprocess.run([EXE, *args], capture_output=True, text=True, cwd=cwd, timeout=1200)
+
+
+def test_a_third_party_velocity_feedback_fmu_runs_in_the_loop(tmp_path, fmu_dir, third_party):
+    out = tmp_path / "r"
+    p = run("run", "--controller", str(third_party["velocity"]), "--strategies", "none,tmd,amd",
+            "--duration", "3", "--fmus", str(fmu_dir), "--out", str(out), "--quiet", "--no-figures")
+    assert p.returncode == 0, p.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["scenario"]["controller"] == "VelocityFeedback.fmu"
+    assert m["scenario"]["controller_inputs"] == {"est_velocity_3": "estimator.est_velocity_3"}
+    with open(out / "amd.csv") as f:
+        header = f.readline().strip().split(",")
+    data = np.loadtxt(out / "amd.csv", delimiter=",", skiprows=1)
+    col = {h: data[:, i] for i, h in enumerate(header)}
+    # the FMU's law, evaluated here on the recorded estimator output of the same step
+    np.testing.assert_allclose(col["controller.U"][1:], 2e6 * col["estimator.est_velocity_3"][1:],
+                               rtol=1e-9, atol=1e-6)
+    assert np.max(np.abs(col["controller.U"])) > 1e4              # it did act
+    assert m["runs"]["amd"]["peak_force_N"] == pytest.approx(np.max(np.abs(col["controller.U"])),
+                                                              rel=1e-9)
+
+
+def test_the_estimator_is_left_out_when_the_controller_takes_none_of_its_outputs(
+        tmp_path, fmu_dir, third_party):
+    out = tmp_path / "r"
+    p = run("run", "--controller", str(third_party["acceleration"]), "--strategies", "amd",
+            "--duration", "1", "--fmus", str(fmu_dir), "--out", str(out), "--quiet", "--no-figures")
+    assert p.returncode == 0, p.stderr
+    with open(out / "amd.csv") as f:
+        header = f.readline().strip().split(",")
+    assert not any(h.startswith("estimator.") for h in header)
+    data = np.loadtxt(out / "amd.csv", delimiter=",", skiprows=1)
+    col = {h: data[:, i] for i, h in enumerate(header)}
+    acc3 = col["plant.abs_acceleration_3"]
+    # U = -2e4 * measured acceleration: the noise-free part is within 2e4 * 5 sigma of it
+    assert np.max(np.abs(col["controller.U"][1:] + 2e4 * acc3[1:])) < 2e4 * 0.05 * 6
+
+
+def test_missing_inputs_and_unit_mismatches_are_one_error_before_the_first_step(
+        tmp_path, fmu_dir, third_party):
+    out = tmp_path / "r"
+    p = run("run", "--controller", str(third_party["bad"]), "--duration", "1",
+            "--fmus", str(fmu_dir), "--out", str(out), "--quiet")
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    err = p.stderr.strip().splitlines()[-1]
+    assert "input(s) not offered by the system: roof_drift (m)" in err
+    assert "input est_velocity_3 is Real in m/s2, the system offers Real in m/s" in err
+    assert "The system offers: measured_acceleration_1 (m/s2)" in err and "est_k_3 (N/m)" in err
+    assert "health (Integer)" in err
+    assert not out.exists()                              # nothing ran, nothing was written
+    for args, text in ((["--controller", "pid"], "--controller 'pid': expected mrsmc, lqg"),
+                       (["--controller", str(tmp_path / "no.fmu")], "no such file"),
+                       (["--controller", "lqg", "--strategies", "amd-oracle"],
+                        "not defined for --controller lqg"),
+                       (["--controller", "lqg", "--gains", "paper"], "controller lqg has default")):
+        p = run("run", *args, "--duration", "1", "--fmus", str(fmu_dir), "--out", str(out))
+        assert p.returncode == 2 and text in p.stderr, p.stderr
+        assert not out.exists()
+
+
+def test_wiring_by_name_reproduces_the_ssd_for_the_mrsmc(fmu_dir):
+    fmus = {k: fmu_dir / f"{k}.fmu" for k in ("plant", "estimator", "controller", "lqg",
+                                               "ground_motion")}
+    ssd = system_for("amd", ground_motion_fmu=True)
+    by_name = system_for("amd", ground_motion_fmu=True, controller=resolve("mrsmc", fmus))
+    assert set(by_name.connections) == set(ssd.connections)
+    assert [i for i, _ in by_name.instances] == [i for i, _ in ssd.instances]
+    lqg = system_for("amd", controller=resolve("lqg", fmus))
+    assert [i for i, _ in lqg.instances] == ["plant", "controller"]
+    assert sorted(lqg.connections) == sorted(
+        [("controller.U", "plant.U")] + [(f"plant.{n}", f"controller.{n}") for n in (
+            "measured_acceleration_1", "measured_acceleration_2", "measured_acceleration_3",
+            "measured_damper_acceleration")])
+    assert set(CONTROLLERS) >= {"mrsmc", "lqg"}
+
+
+def test_export_ssp_writes_the_system_with_the_chosen_controller(tmp_path, fmu_dir, third_party):
+    for choice, fmu_file, estimator in (("lqg", "lqg.fmu", False),
+                                        (str(third_party["velocity"]), "VelocityFeedback.fmu", True)):
+        out = tmp_path / f"{Path(fmu_file).stem}.ssp"
+        p = run("export-ssp", "--controller", choice, "--out", str(out), "--fmus", str(fmu_dir))
+        assert p.returncode == 0, p.stderr
+        with zipfile.ZipFile(out) as z:
+            names = set(z.namelist())
+            z.extract("SystemStructure.ssd", tmp_path / Path(fmu_file).stem)
+        desc = read_ssd(tmp_path / Path(fmu_file).stem / "SystemStructure.ssd")
+        ctrl = desc.component("controller")
+        assert ctrl.source == f"resources/{fmu_file}" and f"resources/{fmu_file}" in names
+        assert ("resources/estimator.fmu" in names) == estimator
+        assert ("controller.U", "plant.U") in desc.connections
+        fed = {dst for _, dst in desc.connections if dst.startswith("controller.")}
+        assert fed == {f"controller.{n}" for n, c in ctrl.connectors.items() if c.kind == "input"}
+    assert ctrl.connectors["est_velocity_3"].unit == "m/s"
