@@ -20,7 +20,7 @@ def fmus_of(fmu_dir):
     return {n: fmu_dir / f"{n}.fmu" for n in FMUS}
 
 
-@pytest.mark.parametrize("name", FMUS)
+@pytest.mark.parametrize("name", FMUS + ("lqg",))
 def test_every_fmu_validates_and_describes_its_ports(fmu_dir, name):
     """fmpy validate is clean; every port has a description and a start value, every
     Real a unit; no output depends directly on an input (all computed in doStep)."""

@@ -1,0 +1,79 @@
+"""The LQG controller FMU: equal to its core in the loop, its design readable, its refusals."""
+import numpy as np
+import pytest
+
+from amd_cosim.controllers import resolve
+from amd_cosim.fmi_host import Component, FmiCallError
+from amd_cosim.inprocess import measured_loop_inprocess
+from amd_cosim.records import elcentro_peer
+from amd_cosim.scenario import Scenario, run_strategy
+from amdcosim_physics import RESPONSE, LQGController, LQGWeights, PlantModel
+
+
+def fmus_of(fmu_dir):
+    return {k: fmu_dir / f"{k}.fmu" for k in ("plant", "estimator", "controller", "lqg",
+                                               "ground_motion")}
+
+
+def test_the_lqg_loop_through_fmus_equals_the_loop_on_the_cores(fmu_dir, elcentro_490):
+    """Plant and LQG FMUs under the master = plant and LQG cores in-process, bit for bit,
+    with the noisy accelerometers and both limits active."""
+    n = 4000
+    sc = Scenario(record=elcentro_peer(), duration=n * 0.001, noise_rms=0.05, controller="lqg",
+                  force_limit=3e5, stroke_limit=0.05)
+    a_g = elcentro_490[: n + 1]
+    fmus = fmus_of(fmu_dir)
+    wiring = resolve("lqg", fmus)
+    res = run_strategy(fmus, sc, "amd", a_g, {"k_3": 6.165e7, "alpha": 0.5}, progress=False,
+                       wiring=wiring)
+    assert "estimator" not in res.data
+    model = PlantModel.build(configuration="amd")
+    core = measured_loop_inprocess(model, LQGController(model, LQGWeights(noise_rms=0.05), 0.001,
+                                                        3e5, 0.05),
+                                   a_g, 0.001, n, noise_rms=0.05)
+    np.testing.assert_array_equal(res["controller.U"], core["U"])
+    for i in (1, 2, 3):
+        np.testing.assert_array_equal(res[f"plant.interstory_drift_{i}"],
+                                      core["response"][:, RESPONSE["interstory_drift"].start + i - 1])
+    assert np.max(np.abs(core["U"])) == 3e5                       # the force clip acted
+    assert np.any(core["saturation"] & 2)                          # and the stroke guard
+
+
+def test_the_fmu_reports_its_design_and_keeps_its_state(fmu_dir):
+    c = Component(fmu_dir / "lqg.fmu", "lqg")
+    c.set_start_values({"drift_weight_1": 0.5, "noise_rms": 0.02})
+    c.initialize(0.0)
+    d = LQGController(PlantModel.build(configuration="amd"),
+                      LQGWeights(drift_weight_1=0.5, noise_rms=0.02), 0.001).design
+    reg, est = c.get(["regulator_spectral_radius", "estimator_spectral_radius"])
+    assert reg == pytest.approx(np.max(np.abs(d.regulator_poles)), rel=1e-12)
+    assert est == pytest.approx(np.max(np.abs(d.estimator_poles)), rel=1e-12)
+    names = ["measured_acceleration_1", "measured_acceleration_2", "measured_acceleration_3",
+             "measured_damper_acceleration"]
+    rng = np.random.default_rng(0)
+    y = rng.standard_normal((200, 4))
+
+    def go(rows, t0):
+        out = []
+        for k, row in enumerate(rows):
+            c.set_reals(names, row)
+            c.do_step((t0 + k) * 0.001, 0.001)
+            out.append(c.get(["U"])[0])
+        return np.array(out)
+    go(y[:100], 0)
+    state = c.get_state()
+    first = go(y[100:], 100)
+    c.set_state(state)
+    np.testing.assert_array_equal(go(y[100:], 100), first)
+
+
+def test_the_fmu_refuses_a_step_it_was_not_designed_for_and_bad_weights(fmu_dir):
+    c = Component(fmu_dir / "lqg.fmu", "lqg_step")
+    c.initialize(0.0)
+    with pytest.raises(FmiCallError, match="design_step"):
+        c.do_step(0.0, 0.002)
+    c2 = Component(fmu_dir / "lqg.fmu", "lqg_bad")
+    c2.set_start_values({"noise_rms": 0.0})
+    with pytest.raises(FmiCallError, match="noise_rms"):
+        c2.initialize(0.0)
+        c2.do_step(0.0, 0.001)
