@@ -45,14 +45,18 @@ class FmuSource:
         return f"{self.module}_physics"
 
 
-FMUS = {
-    "plant": FmuSource("plant", "plant", "amd_plant"),
-    "estimator": FmuSource("estimator", "estimator", "amd_estimator"),
-    "controller": FmuSource("controller", "controller", "amd_controller"),
-    "lqg": FmuSource("lqg", "lqg", "amd_lqg"),
-    "ground_motion": FmuSource("ground_motion", "ground_motion", "amd_ground_motion",
-                               physics=False, records=True),
-}
+def _fmus() -> dict[str, FmuSource]:
+    from .controllers import CONTROLLERS          # the controllers' FMUs come from their registry
+    return {
+        "plant": FmuSource("plant", "plant", "amd_plant"),
+        "estimator": FmuSource("estimator", "estimator", "amd_estimator"),
+        **{c.fmu: FmuSource(c.fmu, c.folder, c.module) for c in CONTROLLERS.values()},
+        "ground_motion": FmuSource("ground_motion", "ground_motion", "amd_ground_motion",
+                                   physics=False, records=True),
+    }
+
+
+FMUS = _fmus()
 
 
 def fmu_sources_root() -> Path:

@@ -16,8 +16,8 @@ estimator is part of the system only when the controller takes one of its
 outputs.
 
 :data:`CONTROLLERS` is the one place that knows the shipped controllers:
-their core, their FMU (a key of ``build.FMUS``) and their gain sets (FMU
-parameter values by name). ``--controller`` takes one of its names or the
+their core, their FMU (name and source file, from which ``build.FMUS``
+takes its entries) and their gain sets (FMU parameter values by name). ``--controller`` takes one of its names or the
 path of any ``.fmu``.
 """
 from __future__ import annotations
@@ -50,11 +50,13 @@ def _lqg_gains(w: LQGWeights) -> dict:
 
 @dataclass(frozen=True)
 class ControllerSpec:
-    """A shipped controller: core class, FMU (``build.FMUS`` key), gain sets, what to record."""
+    """A shipped controller: core class, FMU name and source, gain sets, what to record."""
 
     name: str
     core: str                                   # class in amdcosim_physics
-    fmu: str
+    fmu: str                                    # FMU name: build/fmus/<fmu>.fmu
+    folder: str                                 # its source: fmus/<folder>/<module>.py
+    module: str
     gain_sets: dict[str, dict]
     description: str
     record: tuple[str, ...] = ("U",)            # recorded every step
@@ -66,14 +68,14 @@ class ControllerSpec:
 #: the controllers that ship; adding one touches this table, its core, its FMU and its tests
 CONTROLLERS = {
     "mrsmc": ControllerSpec(
-        "mrsmc", "MRSMC", "controller",
+        "mrsmc", "MRSMC", "controller", "controller", "amd_controller",
         {name: _mrsmc_gains(g) for name, g in GAIN_SETS.items()},
         "model-reference sliding-mode control fed by the UKF (the paper's, eqs. 12-17)",
         record=("U", "sliding_surface", "tracking_error", "reference_displacement_3",
                 "reference_stroke", "U_unlimited"),
         final=("saturated_steps",), oracle=True),
     "lqg": ControllerSpec(
-        "lqg", "LQGController", "lqg", {"default": _lqg_gains(LQGWeights())},
+        "lqg", "LQGController", "lqg", "lqg", "amd_lqg", {"default": _lqg_gains(LQGWeights())},
         "LQG (H2) acceleration feedback: LQR on the linearised frame, steady-state Kalman filter",
         record=("U", "U_unlimited", "estimated_damper_stroke"),
         final=("saturated_steps", "refused_measurements"), noise_parameter="noise_rms"),

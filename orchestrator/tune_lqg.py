@@ -9,8 +9,11 @@ versions, ELC180 and S00E, nor ELC270 of the same station): it runs on
 the same four noisy accelerometers, the force clip and stroke guard).
 
 Criterion (smaller is better), per candidate weights:
-J = mean over records and stories of (peak/peak_TMD + L2/L2_TMD) / 2
-    + 10 x (stroke overshoot beyond the limit, as a fraction of it).
+J = mean over records of the worst story's (peak/peak_TMD + L2/L2_TMD) / 2
+    + 10 x (stroke overshoot beyond STROKE_MARGIN x the limit, as a fraction of it).
+The worst story, not the mean, so that no story is traded for another; the
+margin because a stroke found on the training records does not carry over
+exactly to another record (the confirmation checks the limit itself).
 Nelder-Mead on log10 of ``drift_weight_1..3``, ``velocity_weight`` and
 ``stroke_weight``. The best candidate is then run through the FMUs on the
 scenario's own record over the whole duration (none, tmd, amd with the LQG);
@@ -47,8 +50,10 @@ TRAINING_RECORDS = {
 }
 _TUNED = ("drift_weight_1", "drift_weight_2", "drift_weight_3", "velocity_weight", "stroke_weight")
 #: starting point of the search (log10 of the tuned weights)
-START = {"drift_weight_1": 0.15, "drift_weight_2": 0.06, "drift_weight_3": 0.01,
-         "velocity_weight": 0.004, "stroke_weight": 3e-5}
+START = {"drift_weight_1": 0.3, "drift_weight_2": 0.03, "drift_weight_3": 0.03,
+         "velocity_weight": 0.01, "stroke_weight": 5e-5}
+#: the search keeps the training strokes below this fraction of the limit
+STROKE_MARGIN = 0.85
 
 
 def training_records(pga: float, step: float, duration: float) -> dict[str, np.ndarray]:
@@ -78,11 +83,12 @@ def evaluate(weights: LQGWeights, records: dict[str, np.ndarray], step: float,
         d = r[:, RESPONSE["interstory_drift"]]
         pk, l2 = tmd[name]
         ratios.append(0.5 * (np.max(np.abs(d), axis=0) / pk + np.sqrt(np.sum(d ** 2, axis=0)) / l2))
+        ratios[-1] = np.max(ratios[-1])
         stroke = max(stroke, float(np.max(np.abs(r[:, 3]))))
         force = max(force, float(np.max(np.abs(out["U"]))))
-    J = float(np.mean(ratios)) + 10.0 * max(0.0, stroke / stroke_limit - 1.0)
+    J = float(np.mean(ratios)) + 10.0 * max(0.0, stroke / (STROKE_MARGIN * stroke_limit) - 1.0)
     return {"J": J, "peak_stroke_m": stroke, "peak_force_N": force,
-            "mean_ratio_per_record": {n: float(np.mean(r)) for n, r in zip(records, ratios)}}
+            "worst_story_ratio_per_record": {n: float(r) for n, r in zip(records, ratios)}}
 
 
 def tune_lqg(scenario: Scenario, force_limit: float, stroke_limit: float, duration: float,
@@ -128,8 +134,8 @@ def tune_lqg(scenario: Scenario, force_limit: float, stroke_limit: float, durati
     report = {"controller": "lqg",
               "limits": {"force_limit_N": force_limit, "stroke_limit_m": stroke_limit},
               "training_records": list(TRAINING_RECORDS), "tune_duration_s": duration,
-              "objective": "mean over training records and stories of (peak/peak_TMD + "
-                           "L2/L2_TMD)/2 + 10 x stroke overshoot beyond the limit",
+              "objective": "mean over training records of the worst story's (peak/peak_TMD + "
+                           f"L2/L2_TMD)/2 + 10 x stroke overshoot beyond {STROKE_MARGIN:g} x the limit",
               "evaluations": len(history), "search_wall_s": time.perf_counter() - t0,
               "scipy_message": str(res.message), "best": best, "recommended": False}
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -2,6 +2,7 @@
 the package) run in the loop through ``--controller PATH.fmu``; wiring by name; the
 errors before the first step; the SSP export with the chosen controller."""
 import json
+import os
 import subprocess
 import sys
 import zipfile
@@ -176,3 +177,67 @@ def test_export_ssp_writes_the_system_with_the_chosen_controller(tmp_path, fmu_d
         fed = {dst for _, dst in desc.connections if dst.startswith("controller.")}
         assert fed == {f"controller.{n}" for n, c in ctrl.connectors.items() if c.kind == "input"}
     assert ctrl.connectors["est_velocity_3"].unit == "m/s"
+
+
+def test_tune_lqg_refuses_a_design_that_breaks_its_limits_on_the_confirmation(tmp_path, fmu_dir):
+    """A 1 mm stroke budget cannot be met: the confirmation through the FMUs shows it,
+    the command exits 1 and writes no tune.json (the candidate is kept)."""
+    out = tmp_path / "t"
+    p = run("tune", "--controller", "lqg", "--force-limit", "1e6", "--stroke-limit", "0.001",
+            "--tune-duration", "2", "--max-evaluations", "2", "--duration", "3",
+            "--fmus", str(fmu_dir), "--out", str(out), "--quiet")
+    assert p.returncode == 1, p.stdout + p.stderr
+    assert "refused" in p.stdout and "peak stroke" in p.stdout
+    assert not (out / "tune.json").exists()
+    cand = json.loads((out / "candidate.json").read_text())
+    assert cand["recommended"] is False and cand["evaluations"] == 2
+    assert not any("elcentro" in r for r in cand["training_records"])
+    assert cand["confirmation"]["peak_stroke_m"] > 0.001
+
+
+def _in_folder_with_fmus(tmp_path, fmu_dir) -> Path:
+    """A working folder whose build/fmus holds the session's FMUs (as after `amd-cosim build`)."""
+    work = tmp_path / "work"
+    (work / "build").mkdir(parents=True)
+    (work / "build" / "fmus").symlink_to(fmu_dir, target_is_directory=True)
+    return work
+
+
+def test_readme_export_ssp_with_the_lqg(tmp_path, fmu_dir):
+    work = _in_folder_with_fmus(tmp_path, fmu_dir)
+    p = subprocess.run("amd-cosim export-ssp --controller lqg --out build/amd_system_lqg.ssp",
+                       shell=True, cwd=work, capture_output=True, text=True, timeout=600,
+                       env={**os.environ, "PATH": f"{Path(EXE).parent}:{os.environ['PATH']}"})
+    assert p.returncode == 0, p.stderr
+    with zipfile.ZipFile(work / "build" / "amd_system_lqg.ssp") as z:
+        assert sorted(z.namelist()) == ["SystemStructure.ssd", "resources/ground_motion.fmu",
+                                        "resources/lqg.fmu", "resources/plant.fmu"]
+
+
+@pytest.mark.paper
+@pytest.mark.parametrize("command", [
+    "amd-cosim run --controller lqg --record elcentro-s00e --force-limit 1e6 --stroke-limit 0.7",
+    "amd-cosim tune --controller lqg --record elcentro-s00e --force-limit 1e6 --stroke-limit 0.7"])
+def test_readme_lqg_commands(tmp_path, fmu_dir, shared_data, command):
+    """The README's LQG commands, as written: 100 s on El Centro S00E through the FMUs."""
+    work = _in_folder_with_fmus(tmp_path, fmu_dir)
+    p = subprocess.run(command, shell=True, cwd=work, capture_output=True, text=True, timeout=7200,
+                       env={**os.environ, "AMD_COSIM_DATA": str(shared_data),
+                            "PATH": f"{Path(EXE).parent}:{os.environ['PATH']}"})
+    print(p.stdout)
+    folder = work / "results" / "elcentro-s00e_pga4.9_100s"
+    if " run " in command:
+        assert p.returncode == 0, p.stderr
+        m = json.loads((folder / "metrics.json").read_text())
+        assert m["scenario"]["controller"] == "lqg"
+        for r in m["table3"]:
+            assert r["peak_amd_over_tmd"] < 1 and r["l2_amd_over_tmd"] < 1
+        assert m["runs"]["amd"]["peak_force_N"] <= 1e6
+    else:
+        tuned = folder / "tune_lqg"
+        report = json.loads((tuned / "candidate.json").read_text())
+        ok = all(r["peak_amd_over_tmd"] < 1 and r["l2_amd_over_tmd"] < 1
+                 for r in report["confirmation"]["table3"]) and \
+            report["confirmation"]["peak_stroke_m"] <= 0.7 * 1.0001
+        assert p.returncode == (0 if ok else 1), p.stdout + p.stderr
+        assert (tuned / "tune.json").exists() == ok
