@@ -160,11 +160,13 @@ def discretise(lin: LinearModel, h: float, ground_intensity: float):
 class LQGWeights:
     """Regulator weights (dimensionless, see the module doc) and the filter's noise model."""
 
-    drift_weight_1: float = 0.15        # q_1 on (y_1 / Dy_1)^2
-    drift_weight_2: float = 0.06        # q_2 on (y_2 / Dy_2)^2
-    drift_weight_3: float = 0.0         # q_3 on (y_3 / Dy_3)^2
-    velocity_weight: float = 0.0        # q_v on (dy_i / (omega_1 Dy_i))^2
-    stroke_weight: float = 0.0          # q_s on (x_4 / Dy_3)^2
+    # defaults: the weights `amd-cosim tune --controller lqg --force-limit 1e6
+    # --stroke-limit 0.7` found on the training records (docs/controllers.md)
+    drift_weight_1: float = 0.2209      # q_1 on (y_1 / Dy_1)^2
+    drift_weight_2: float = 0.05681     # q_2 on (y_2 / Dy_2)^2
+    drift_weight_3: float = 0.01376     # q_3 on (y_3 / Dy_3)^2
+    velocity_weight: float = 0.0115     # q_v on (dy_i / (omega_1 Dy_i))^2
+    stroke_weight: float = 1.398e-4     # q_s on (x_4 / Dy_3)^2
     ground_intensity: float = 0.1       # S_g, m2/s3: a_g as white process noise
     noise_rms: float = 0.05             # m/s2: the plant's sensor noise per sample
 

@@ -302,7 +302,8 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path,
             raise SystemStructureError(
                 f"--strategies: unknown strategy {s!r}; available: {', '.join(STRATEGIES)}")
     from .controllers import lookup, resolve
-    if lookup(scenario.controller)[0] is not None and lookup(scenario.controller)[0].name == "mrsmc":
+    spec, _ = lookup(scenario.controller)        # refuses an unknown name or a missing file
+    if spec is not None and spec.name == "mrsmc":
         scenario.gain_values    # validates the gain-set name
     fmus = build.ensure_built(fmu_dir)
     from .ssp import read_ssd, validate
