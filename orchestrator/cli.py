@@ -120,7 +120,10 @@ def cmd_export_ssp(args) -> int:
     from .ssp import export_ssp
     fmus = build.ensure_built(Path(args.fmus))
     path = export_ssp(Path(args.out), fmus, controller=args.controller)
-    print(f"wrote {path}: SystemStructure.ssd and its FMUs (controller {args.controller})")
+    import zipfile
+    with zipfile.ZipFile(path) as z:
+        n = sum(name.endswith(".fmu") for name in z.namelist())
+    print(f"wrote {path}: SystemStructure.ssd and {n} FMUs")
     return 0
 
 
