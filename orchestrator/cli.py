@@ -237,13 +237,12 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_tune)
 
-    p = sub.add_parser("export-ssp", help="write the .ssp archive: system.ssd and the four FMUs")
+    p = sub.add_parser("export-ssp", help="write the .ssp archive: system.ssd and its FMUs")
     p.add_argument("--out", default=str(Path("build") / "amd_system.ssp"))
     p.add_argument("--controller", default="mrsmc",
                    help="controller in the system: mrsmc (default, with the UKF), lqg (H2, "
                         "accelerometers only) or the path of any controller .fmu "
                         "(docs/controllers.md)")
-
     p.add_argument("--fmus", default=str(build.DEFAULT_OUT))
     p.set_defaults(func=cmd_export_ssp)
 
