@@ -183,7 +183,8 @@ def make_parser() -> argparse.ArgumentParser:
                         "(docs/controllers.md)")
     p.add_argument("--gains", default="default",
                    help="MRSMC gains: default (stable, b < 0), paper (as printed: refused, then "
-                        "run with allow_unstable to show the divergence) or a tune.json")
+                        "run with allow_unstable to show the divergence) or a tune.json; "
+                        "LQG: default or a tune.json of tune --controller lqg")
     p.add_argument("--force-limit", type=float, default=None, help="actuator force limit (N)")
     p.add_argument("--stroke-limit", type=float, default=None, help="damper stroke limit (m)")
     p.add_argument("--observer", default="modified", choices=["modified", "acceleration"],
