@@ -9,14 +9,23 @@ name imported wins).
 The build runs pythonfmu in a child process: pythonfmu imports the slave
 module to write the model description, and that import must not leak into
 the process that will later load the FMUs.
+
+The linux64 binary is amd-cosim's own FMI export library (fmus/bridge/amd_fmi2.c),
+compiled here with the system's C compiler ($AMD_COSIM_CC, else gcc or cc) and packed
+in place of pythonfmu's, with ``resources/amd_bridge.cfg`` recording where the FMU finds
+Python (docs/interoperability.md). Without a compiler the build says so and keeps
+pythonfmu's library. The win64 binary stays pythonfmu's (no cross-compiler here).
 """
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import subprocess
 import sys
+import sysconfig
 import tempfile
+import zipfile
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -90,7 +99,74 @@ def _stage(src: FmuSource, staging: Path) -> tuple[Path, list[Path]]:
     return script, extra
 
 
-def build_one(name: str, out: Path | str = DEFAULT_OUT) -> Path:
+BRIDGE_SOURCE = "bridge/amd_fmi2.c"
+BRIDGE_CONFIG = "resources/amd_bridge.cfg"
+
+
+def compile_bridge(folder: Path, quiet: bool = False) -> Path | None:
+    """Compile the export library into ``folder``; None (and a plain message) without a
+    working C compiler: the FMUs then keep pythonfmu's library."""
+    cc = os.environ.get("AMD_COSIM_CC")
+    if cc is None:
+        cc = shutil.which("gcc") or shutil.which("cc") or ""
+    why = None
+    if not cc or shutil.which(cc) is None:
+        why = f"no C compiler found ({'AMD_COSIM_CC=' + repr(cc) if 'AMD_COSIM_CC' in os.environ else 'gcc, cc'})"
+    else:
+        lib = Path(folder) / "libamd_fmi2.so"
+        cmd = [cc, "-shared", "-fPIC", "-O2", "-std=c11", "-fvisibility=hidden",
+               "-Wl,-Bsymbolic", "-o", str(lib), str(fmu_sources_root() / BRIDGE_SOURCE),
+               "-ldl", "-lpthread"]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode == 0:
+            return lib
+        why = f"{cc} failed: {(proc.stderr or proc.stdout).strip().splitlines()[-1:]}"
+    if not quiet:
+        print(f"amd-cosim build: {why}; the FMUs keep pythonfmu 0.7's export library, "
+              "which may abort at process exit (docs/interoperability.md)", file=sys.stderr)
+    return None
+
+
+def runtime_config(src: FmuSource, guid: str) -> str:
+    """resources/amd_bridge.cfg: the slave's modules and where Python was at build time."""
+    lines = ["# amd-cosim FMI export library: where this FMU finds Python (amd-cosim build).",
+             "# AMD_COSIM_LIBPYTHON overrides libpython; PYTHONHOME and PYTHONPATH work as usual.",
+             f"module={src.module}", f"fmi_module={src.fmi_module}", f"guid={guid}"]
+    if sysconfig.get_config_var("Py_ENABLE_SHARED"):
+        lib = Path(sysconfig.get_config_var("LIBDIR")) / sysconfig.get_config_var("INSTSONAME")
+        if lib.exists():
+            lines.append(f"libpython={lib}")
+    lines.append(f"home={sys.base_prefix}")
+    for p in dict.fromkeys([sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]]):
+        lines.append(f"path={p}")
+    return "\n".join(lines) + "\n"
+
+
+def install_bridge(fmu: Path, library: Path, src: FmuSource) -> None:
+    """Replace the FMU's linux64 binary by the export library and add its configuration."""
+    from xml.etree import ElementTree
+    with zipfile.ZipFile(fmu) as z:
+        entries = [(info, z.read(info.filename)) for info in z.infolist()]
+        md = ElementTree.fromstring(z.read("modelDescription.xml"))
+    identifier = md.find("CoSimulation").get("modelIdentifier")
+    binary = f"binaries/linux64/{identifier}.so"
+    tmp = fmu.with_suffix(".fmu.tmp")
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+        for info, data in entries:
+            if info.filename not in (binary, BRIDGE_CONFIG):
+                z.writestr(info, data)
+        z.write(library, binary)
+        z.writestr(BRIDGE_CONFIG, runtime_config(src, md.get("guid")))
+    os.replace(tmp, fmu)
+
+
+def export_library(fmu: Path | str) -> str:
+    """Which export library an FMU carries: 'amd-cosim' or 'pythonfmu'."""
+    with zipfile.ZipFile(fmu) as z:
+        return "amd-cosim" if BRIDGE_CONFIG in z.namelist() else "pythonfmu"
+
+
+def build_one(name: str, out: Path | str = DEFAULT_OUT, bridge: Path | None = None) -> Path:
     """Build one FMU in this process (used by the child process)."""
     from pythonfmu.builder import FmuBuilder
 
@@ -102,24 +178,35 @@ def build_one(name: str, out: Path | str = DEFAULT_OUT) -> Path:
         dest = fmu_path(name, out)
         FmuBuilder.build_FMU(script, dest=dest, project_files=project_files,
                              canGetAndSetFMUstate=True, canSerializeFMUstate=True)
+    if bridge is not None:
+        install_bridge(dest, Path(bridge), src)
     return dest
 
 
 def build_all(out: Path | str = DEFAULT_OUT, names=None, quiet: bool = False) -> list[Path]:
     """Build FMUs, each in a fresh child interpreter; returns their paths."""
     names = list(names or FMUS)
-    paths = []
     for name in names:
         if name not in FMUS:
             raise ValueError(f"unknown FMU {name!r}; known: {', '.join(FMUS)}")
-        cmd = [sys.executable, "-m", "amd_cosim.build", "--child", name, "--out", str(out)]
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise RuntimeError(f"building the {name} FMU failed:\n{proc.stdout}{proc.stderr}")
-        paths.append(fmu_path(name, out))
-        if not quiet:
-            print(f"built {fmu_path(name, out)}", file=sys.stderr)
+    paths = []
+    with tempfile.TemporaryDirectory(prefix="amdcosim_bridge_") as tmp:
+        bridge = compile_bridge(Path(tmp))
+        for name in names:
+            paths.append(_build_child(name, out, bridge, quiet))
     return paths
+
+
+def _build_child(name: str, out, bridge: Path | None, quiet: bool) -> Path:
+    cmd = [sys.executable, "-m", "amd_cosim.build", "--child", name, "--out", str(out)]
+    if bridge is not None:
+        cmd += ["--bridge", str(bridge)]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"building the {name} FMU failed:\n{proc.stdout}{proc.stderr}")
+    if not quiet:
+        print(f"built {fmu_path(name, out)}", file=sys.stderr)
+    return fmu_path(name, out)
 
 
 def ensure_built(out: Path | str = DEFAULT_OUT, names=None) -> dict[str, Path]:
@@ -129,7 +216,7 @@ def ensure_built(out: Path | str = DEFAULT_OUT, names=None) -> dict[str, Path]:
     newest_source = max(
         [f.stat().st_mtime
          for folder in (fmu_sources_root(), Path(amdcosim_physics.__file__).parent)
-         for f in folder.rglob("*.py")] + [Path(records.__file__).stat().st_mtime])
+         for pattern in ("*.py", "*.c") for f in folder.rglob(pattern)] + [Path(records.__file__).stat().st_mtime])
     stale = [n for n in names
              if not fmu_path(n, out).exists() or fmu_path(n, out).stat().st_mtime < newest_source]
     if stale:
@@ -141,9 +228,10 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m amd_cosim.build")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     ap.add_argument("--out", default=str(DEFAULT_OUT))
+    ap.add_argument("--bridge", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
-        build_one(args.child, args.out)
+        build_one(args.child, args.out, args.bridge)
     else:
         build_all(args.out)
 

@@ -8,16 +8,15 @@ FMI function, the simulation time and the FMU's last log lines.
 The per-step path (``set_inputs``/``do_step``/``read_outputs``) uses ctypes
 arrays prepared once, so the 1 kHz loop allocates nothing.
 
-pythonfmu 0.7 and process exit
-------------------------------
-pythonfmu 0.7's export library releases its shared interpreter state twice
-when an instance is freed and the library later unloaded (upstream
-NTNU-IHB/PythonFMU issues 228 and 229; valgrind shows the double release in
-``finalizePythonInterpreter``). The heap corruption surfaces at random, often
-as "corrupted double-linked list" when the process exits. This host therefore
-calls ``fmi2Terminate`` but never ``fmi2FreeInstance`` nor unloads the
-library: the instances live until the process ends. Measured here: 0 aborts
-in 12 runs without freeing, 4 in 10 with fmpy's ``freeInstance``.
+Freeing instances
+-----------------
+FMUs built with a C compiler carry amd-cosim's own export library
+(fmus/bridge/amd_fmi2.c), which survives fmi2FreeInstance, unloading and process
+exit: :meth:`Component.free` frees such an instance (and unloads the library, as
+fmpy does). FMUs that fell back to pythonfmu 0.7's library (no compiler at build
+time) release pythonfmu's shared interpreter state twice once an instance is
+freed (upstream NTNU-IHB/PythonFMU issues 228 and 229), so for them ``free`` does
+nothing and the instance lives until the process ends.
 """
 from __future__ import annotations
 
@@ -77,6 +76,10 @@ class Component:
         self._echo = echo_log
         self._unzip = extract(str(self.path))
         _EXTRACTED.append(self._unzip)
+        #: 'amd-cosim' (own export library) or 'pythonfmu' (the fallback)
+        self.export_library = ("amd-cosim" if (Path(self._unzip) / "resources" / "amd_bridge.cfg").exists()
+                               else "pythonfmu")
+        self._freed = False
         self._time: float | None = None
         self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self._unzip,
                                modelIdentifier=self.md.coSimulation.modelIdentifier,
@@ -261,8 +264,16 @@ class Component:
         self._call("fmi2SetReal", self.slave.setReal, vrs, [float(v) for v in values])
 
     def terminate(self) -> None:
-        """fmi2Terminate; the instance is deliberately not freed (module docstring)."""
+        """fmi2Terminate (the instance stays allocated: see :meth:`free`)."""
         try:
             self._call("fmi2Terminate", self.slave.terminate)
         except FmiCallError:
             pass
+
+    def free(self) -> None:
+        """fmi2FreeInstance and unload the library; a no-op for pythonfmu's library (module
+        docstring) and for an instance already freed."""
+        if self._freed or self.export_library != "amd-cosim":
+            return
+        self._freed = True
+        self.slave.freeInstance()

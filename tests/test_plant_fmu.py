@@ -115,5 +115,5 @@ def test_fmpy_cli_simulates_the_plant_alone(fmu_dir, elcentro_490, tmp_path):
     assert len(data) == n + 1
     np.testing.assert_allclose(data["interstory_drift_3"],
                                core[:, RESPONSE["interstory_drift"].start + 2], rtol=0, atol=1e-12)
-    # fmpy frees the instance: pythonfmu 0.7 may then abort at exit (NTNU-IHB/PythonFMU#229)
+    # fmpy frees the instance and unloads the library: the process must exit 0
     expect_clean_exit(proc, "fmpy simulate plant.fmu")

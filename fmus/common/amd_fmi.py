@@ -24,6 +24,7 @@ modules import :class:`AmdSlave` under the name ``Fmi2Slave``.
 from __future__ import annotations
 
 import copy
+import ctypes
 import math
 import hashlib
 import importlib
@@ -35,6 +36,8 @@ import tempfile
 import traceback
 from pathlib import Path
 from xml.etree.ElementTree import Element, SubElement
+
+import numpy as np
 
 from pythonfmu import Fmi2Slave as _PythonFmuSlave
 from pythonfmu.default_experiment import DefaultExperiment
@@ -85,14 +88,19 @@ class AmdSlave(_PythonFmuSlave):
         self._failure: str | None = None
         self._getter_cache: dict = {}
         self._setter_cache: dict = {}
+        self._sources: dict[str, tuple[str, int]] = {}
+        self._plain_inputs: set[str] = set()     # inputs that are plain attributes
+        self._bridge_log = None     # set by the export library's _Bridge
 
     # -- declaring ports --------------------------------------------------
     def port(self, name: str, causality: str, kind=float, *, unit: str | None = None,
-             description: str, start, getter=None, setter=None,
+             description: str, start, getter=None, setter=None, source=None,
              depends_on: tuple[str, ...] | None = ()):
         """Register one FMI variable.
 
         ``getter``/``setter`` default to an attribute of the same name.
+        ``source = (attribute, index)``: an output that is ``getattr(self, attribute)[index]``
+        (the export library then publishes such outputs with one vectorised copy per step).
         ``depends_on`` lists the inputs an output depends on directly
         (``()``: none; ``None``: all, the FMI default).
         """
@@ -111,12 +119,18 @@ class AmdSlave(_PythonFmuSlave):
         initial = None
         if causality in (OUTPUT, CALCULATED):
             initial = Fmi2Initial.approx
+        if source is not None:
+            attr, index = source
+            getter = (lambda a=attr, j=index: getattr(self, a)[j])
+            self._sources[name] = (attr, int(index))
         if getter is None:
             if not hasattr(self, name):
                 setattr(self, name, start)
             getter = (lambda n=name: getattr(self, n))
         if setter is None and causality in (PARAMETER, INPUT):
             setter = (lambda v, n=name: setattr(self, n, v))
+            if causality == INPUT:
+                self._plain_inputs.add(name)
         var = cls(name, start=start, causality=c, variability=variability, initial=initial,
                   description=description, getter=getter, setter=setter)
         self.register_variable(var)
@@ -189,6 +203,14 @@ class AmdSlave(_PythonFmuSlave):
                 f(str(v))
         except (TypeError, KeyError, ValueError) as exc:
             self._refuse("fmi2SetString", exc, 0)
+
+    def log(self, msg: str, status: Fmi2Status = Fmi2Status.ok, category: str | None = None,
+            debug=None):
+        """Log through the FMI logger: at once under amd-cosim's export library, through
+        pythonfmu's queue otherwise."""
+        if self._bridge_log is None:
+            return super().log(msg, status, category)
+        self._bridge_log(int(status), category, msg)
 
     # -- model description --------------------------------------------------
     def to_xml(self, model_options=dict()) -> Element:
@@ -296,6 +318,237 @@ class AmdSlave(_PythonFmuSlave):
             self.log(f"{self.instance_name}: do_step failed at t={current_time:.6g} s: "
                      f"{self._failure}\n{detail}", Fmi2Status.error)
             return False
+
+
+# -- the Python side of amd-cosim's FMI export library (fmus/bridge/amd_fmi2.c) ---------------
+_LOG_FUNCTION = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p,
+                                 ctypes.c_char_p)
+_OK, _DISCARD, _ERROR = 0, 2, 3
+
+
+def _c_array(address: int, n: int, ctype, dtype) -> np.ndarray:
+    """A numpy view of n values at a C address (memory owned by the export library)."""
+    if n == 0:
+        return np.zeros(0, dtype=dtype)
+    return np.ctypeslib.as_array((ctype * n).from_address(address))
+
+
+class _Bridge:
+    """One FMU instance as the C export library sees it.
+
+    Real inputs and outputs and Integer outputs live in C buffers (numpy views here):
+    ``fmi2SetReal``/``fmi2GetReal``/``fmi2GetInteger`` on them never enter Python. Each
+    entry point first copies the input buffer into the slave's input attributes and, if it
+    can change the model, publishes the outputs into the output buffers before returning
+    an FMI status (0 OK, 2 Discard, 3 Error).
+    """
+
+    def __init__(self, cls, instance_name: str, resources: str, visible: bool,
+                 instance: int, log_address: int):
+        self._cls = cls
+        self._kwargs = dict(instance_name=instance_name, resources=resources,
+                            visible=bool(visible))
+        self._instance = instance
+        self._c_log = _LOG_FUNCTION(log_address)
+        self._slave = None
+        self._new_slave()
+        self._bind(np.zeros(len(self._inputs) + len(self._reals)),
+                   np.zeros(len(self._int_getters), dtype=np.intc))
+
+    # -- set-up ----------------------------------------------------------------------
+    def _emit(self, status: int, category, message: str) -> None:
+        if self._instance is None:          # freed: the C instance is gone
+            return
+        self._c_log(self._instance, int(status), category.encode() if category else None,
+                    str(message).encode("utf-8", "replace"))
+
+    def _new_slave(self) -> None:
+        slave = self._cls(**self._kwargs)
+        slave._bridge_log = self._emit
+        for m in slave.log_queue:          # messages logged while constructing
+            self._emit(int(m.status), m.category, m.msg)
+        slave.log_queue.clear()
+        variables = list(slave.vars.values())
+        inputs = [v for v in variables if isinstance(v, Real) and v.causality == Fmi2Causality.input]
+        outputs = [v for v in variables if isinstance(v, Real) and v.causality == Fmi2Causality.output]
+        ints = [v for v in variables if isinstance(v, Integer) and v.causality == Fmi2Causality.output]
+        # outputs that are elements of one array go first, grouped by array
+        grouped: dict[str, list] = {}
+        others = []
+        for v in outputs:
+            src = slave._sources.get(v.name)
+            (grouped.setdefault(src[0], []) if src else others).append(v)
+        order = [v for group in grouped.values() for v in group] + others
+        layout = ([v.value_reference for v in inputs], [v.value_reference for v in order],
+                  [v.value_reference for v in ints])
+        if self._slave is not None and layout != self._layout:
+            raise RuntimeError("the slave's ports changed after fmi2Reset")
+        self._slave, self._layout = slave, layout
+        self._inputs = inputs
+        self._input_names = [v.name for v in inputs]
+        self._input_plain = all(v.name in slave._plain_inputs for v in inputs)
+        self._reals = order
+        self._groups_spec = []
+        start = 0
+        for attr, group in grouped.items():
+            idx = np.array([slave._sources[v.name][1] for v in group], dtype=np.intp)
+            self._groups_spec.append((attr, idx, start, start + len(group)))
+            start += len(group)
+        self._others = [(start + j, v.getter) for j, v in enumerate(others)]
+        self._int_getters = [v.getter for v in ints]
+
+    def _bind(self, reals: np.ndarray, ints: np.ndarray) -> None:
+        n_in = len(self._inputs)
+        self._in = reals[:n_in]
+        self._out = reals[n_in:]
+        self._int = ints
+        self._groups = [(attr, idx, self._out[a:b]) for attr, idx, a, b in self._groups_spec]
+        self._inputs_to_buffer()
+        self._publish()
+
+    def layout(self):
+        return self._layout
+
+    def attach(self, real_address: int, n_real: int, int_address: int, n_int: int) -> None:
+        """Move the values into the C buffers (called once by fmi2Instantiate)."""
+        if n_real != len(self._inputs) + len(self._reals) or n_int != len(self._int_getters):
+            raise RuntimeError("buffer sizes do not match the layout")
+        self._bind(_c_array(real_address, n_real, ctypes.c_double, float),
+                   _c_array(int_address, n_int, ctypes.c_int, np.intc))
+
+    def detach(self) -> None:
+        """Private copies again (fmi2FreeInstance frees the C buffers after this)."""
+        self._bind(np.concatenate([self._in, self._out]), self._int.copy())
+        self._instance = None
+
+    # -- values between the buffers and the slave --------------------------------------
+    def _buffer_to_inputs(self) -> None:
+        values = self._in.tolist()
+        if self._input_plain:
+            self._slave.__dict__.update(zip(self._input_names, values))
+        else:
+            for v, x in zip(self._inputs, values):
+                v.setter(x)
+
+    def _inputs_to_buffer(self) -> None:
+        for j, v in enumerate(self._inputs):
+            self._in[j] = v.getter()
+
+    def _publish(self) -> None:
+        slave = self._slave
+        for attr, idx, view in self._groups:
+            np.take(getattr(slave, attr), idx, out=view)
+        out = self._out
+        for j, getter in self._others:
+            out[j] = getter()
+        ints = self._int
+        for j, getter in enumerate(self._int_getters):
+            ints[j] = getter()
+
+    def _guarded(self, function: str, call, publish: bool = True) -> int:
+        try:
+            self._buffer_to_inputs()
+            result = call()
+            if publish:
+                self._publish()
+            return result
+        except Exception as exc:
+            self._emit(_ERROR, "logStatusError",
+                       f"{self._kwargs['instance_name']}: {function}: {type(exc).__name__}: {exc}")
+            return _ERROR
+
+    # -- the FMI entry points ----------------------------------------------------------
+    def do_step(self, t: float, h: float) -> int:
+        return self._guarded("fmi2DoStep",
+                             lambda: _OK if self._slave.do_step(t, h) else _DISCARD)
+
+    def _run(self, function: str, method: str, *args, publish: bool = True) -> int:
+        def call():
+            getattr(self._slave, method)(*args)
+            return _OK
+        return self._guarded(function, call, publish)
+
+    def setup_experiment(self, start: float, stop, tolerance) -> int:
+        return self._run("fmi2SetupExperiment", "setup_experiment", start, stop, tolerance)
+
+    def enter_initialization_mode(self) -> int:
+        return self._run("fmi2EnterInitializationMode", "enter_initialization_mode")
+
+    def exit_initialization_mode(self) -> int:
+        return self._run("fmi2ExitInitializationMode", "exit_initialization_mode")
+
+    def terminate(self) -> int:
+        return self._run("fmi2Terminate", "terminate", publish=False)
+
+    def reset(self) -> int:
+        def renew():
+            self._new_slave()
+            self._inputs_to_buffer()
+            return _OK
+        return self._guarded("fmi2Reset", renew)
+
+    def _setter(self, function: str, method: str, vrs, values) -> int:
+        def call():
+            getattr(self._slave, method)(list(vrs), list(values))
+            self._inputs_to_buffer()
+            return _OK
+        return self._guarded(function, call)
+
+    def set_real(self, vrs, values) -> int:
+        return self._setter("fmi2SetReal", "set_real", vrs, values)
+
+    def set_integer(self, vrs, values) -> int:
+        return self._setter("fmi2SetInteger", "set_integer", vrs, values)
+
+    def set_boolean(self, vrs, values) -> int:
+        return self._setter("fmi2SetBoolean", "set_boolean", vrs, values)
+
+    def set_string(self, vrs, values) -> int:
+        return self._setter("fmi2SetString", "set_string", vrs, values)
+
+    def _getter(self, method: str, vrs):
+        self._buffer_to_inputs()
+        return getattr(self._slave, method)(list(vrs))
+
+    def get_real(self, vrs):
+        return self._getter("get_real", vrs)
+
+    def get_integer(self, vrs):
+        return self._getter("get_integer", vrs)
+
+    def get_boolean(self, vrs):
+        return self._getter("get_boolean", vrs)
+
+    def get_string(self, vrs):
+        return self._getter("get_string", vrs)
+
+    def get_state(self):
+        self._buffer_to_inputs()
+        return self._slave._get_fmu_state()
+
+    def set_state(self, state) -> int:
+        def restore():
+            self._slave._set_fmu_state(state)
+            self._inputs_to_buffer()
+            return _OK
+        return self._guarded("fmi2SetFMUstate", restore)
+
+    def serialize(self, state) -> bytes:
+        return self._slave._fmu_state_to_bytes(state)
+
+    def deserialize(self, data: bytes):
+        return self._slave._fmu_state_from_bytes(data)
+
+
+def _bridge_instantiate(module: str, instance_name: str, resources: str, visible: int,
+                        logging_on: int, instance: int, log_address: int) -> _Bridge:
+    """fmi2Instantiate's entry into Python: the slave class of ``module`` in a _Bridge."""
+    mod = importlib.import_module(module)
+    classes = [c for c in vars(mod).values()
+               if isinstance(c, type) and issubclass(c, AmdSlave) and c.__module__ == mod.__name__]
+    if len(classes) != 1:
+        raise RuntimeError(f"module {module} defines {len(classes)} slave classes, expected 1")
+    return _Bridge(classes[0], instance_name, resources, bool(visible), instance, log_address)
 
 
 def _tree_hash(folder: Path) -> str:

@@ -79,7 +79,7 @@ class AmdController(Fmi2Slave):
                 ("reference_stroke", "m", "x_m4: damper stroke of the reference (TMD) model"),
                 ("U_unlimited", "N", "U before the force and stroke limits"))):
             self.port(name, OUTPUT, unit=unit, start=0.0, description=text,
-                      getter=(lambda j=j: self._out[j]), depends_on=())
+                      source=("_out", j), depends_on=())
         self.saturation = 0
         self.port("saturation", OUTPUT, int, start=0, depends_on=(),
                   description="bit flags: 1 force limit active, 2 stroke limit active")

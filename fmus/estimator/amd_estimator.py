@@ -113,7 +113,7 @@ class AmdEstimator(Fmi2Slave):
         self._out = np.zeros(len(names))     # layout: 11 states, 7 parameters, their stds, z^e, nis
         for j, (name, unit, text) in enumerate(names):
             self.port(name, OUTPUT, unit=unit, start=0.0, description=text,
-                      getter=(lambda j=j: self._out[j]), depends_on=())
+                      source=("_out", j), depends_on=())
         self.health = 0
         self.port("health", OUTPUT, int, start=0, depends_on=(),
                   description="0 healthy; bit flags 1 covariance repaired, 2 estimate out of "

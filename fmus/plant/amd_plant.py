@@ -96,7 +96,7 @@ class AmdPlant(Fmi2Slave):
             for offset, (name, unit, text) in enumerate(ports):
                 j = sl.start + offset
                 self.port(name, OUTPUT, unit=unit, start=0.0, description=text,
-                          getter=(lambda j=j: self._response[j]), depends_on=())
+                          source=("_response", j), depends_on=())
 
         self._derived = {"omega_1": 0.0, "omega_2": 0.0, "omega_3": 0.0,
                          "m_a": 0.0, "k_a": 0.0, "c_a": 0.0}

@@ -1,0 +1,1097 @@
+/* amd-cosim's FMI 2.0 co-simulation export library (the bridge to the Python slaves).
+ *
+ * Built by `amd-cosim build` with the system's C compiler and packed into every FMU as
+ * binaries/linux64/<modelIdentifier>.so in place of pythonfmu's export library. The Python
+ * side (the slave class, pythonfmu's model description) is unchanged; the bridge enters
+ * the Python entry points of amd_fmi.py (`_bridge_instantiate` and the methods of
+ * `_Bridge`).
+ *
+ * Interpreter life
+ *   - The Python C API is resolved at run time with dlsym: no Python headers are needed.
+ *     If the process already holds Python (a Python host such as fmpy), its symbols are
+ *     used. Otherwise libpython is opened (RTLD_GLOBAL, for the extension modules) from
+ *     $AMD_COSIM_LIBPYTHON or the path recorded at build time in resources/amd_bridge.cfg.
+ *   - An interpreter that is not initialised is started once (Py_InitializeEx(0), no
+ *     signal handlers), the build environment's site directories are added, and the GIL
+ *     is released. The bridge never finalises any interpreter, neither one it found nor
+ *     the one it started: the process exit reclaims it, so nothing is released twice and
+ *     no teardown races with the host (pythonfmu 0.7's exit abort, upstream #228/#229).
+ *   - The library pins itself in memory (RTLD_NODELETE) at the first instantiation: the
+ *     Python side holds a pointer to its logger function, so a host that unloads the
+ *     library after fmi2FreeInstance must not unmap it.
+ *   - While the interpreter is finalising (a Python host exiting) no call enters Python:
+ *     fmi2FreeInstance then frees only the C side.
+ *
+ * Values
+ *   Real inputs and outputs and Integer outputs live in C buffers of the instance, which
+ *   the slave sees as numpy arrays. fmi2SetReal/fmi2GetReal/fmi2GetInteger on those value
+ *   references never enter the interpreter; the slave publishes its outputs into the
+ *   buffers at the end of every call that enters Python (doStep, initialisation, state).
+ *   Any other value reference goes through Python.
+ *
+ * Statuses: OK/Warning/Discard/Error as returned by the Python side; a Python exception
+ * that escapes it is logged and returns fmi2Error; fmi2Fatal only for an instance whose
+ * Python side is gone. Every message goes to the host's logger (debug-level OK messages
+ * only when logging is on).
+ */
+#define _GNU_SOURCE
+#include <dlfcn.h>
+#include <pthread.h>
+#include <stdarg.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/types.h>
+#include <wchar.h>
+
+#define EXPORT __attribute__((visibility("default")))
+
+/* ---- FMI 2.0 types (from the standard; no SDK needed) ------------------------------ */
+typedef void *fmi2Component;
+typedef void *fmi2ComponentEnvironment;
+typedef void *fmi2FMUstate;
+typedef unsigned int fmi2ValueReference;
+typedef double fmi2Real;
+typedef int fmi2Integer;
+typedef int fmi2Boolean;
+typedef char fmi2Char;
+typedef const fmi2Char *fmi2String;
+typedef char fmi2Byte;
+typedef enum { fmi2OK, fmi2Warning, fmi2Discard, fmi2Error, fmi2Fatal, fmi2Pending } fmi2Status;
+typedef enum { fmi2ModelExchange, fmi2CoSimulation } fmi2Type;
+typedef enum { fmi2DoStepStatus, fmi2PendingStatus, fmi2LastSuccessfulTime, fmi2Terminated }
+    fmi2StatusKind;
+typedef void (*fmi2CallbackLogger)(fmi2ComponentEnvironment, fmi2String, fmi2Status, fmi2String,
+                                   fmi2String, ...);
+typedef struct {
+    fmi2CallbackLogger logger;
+    void *(*allocateMemory)(size_t, size_t);
+    void (*freeMemory)(void *);
+    void (*stepFinished)(fmi2ComponentEnvironment, fmi2Status);
+    fmi2ComponentEnvironment componentEnvironment;
+} fmi2CallbackFunctions;
+
+/* ---- the part of the Python C API the bridge uses, resolved at run time ------------ */
+typedef struct _object PyObject;
+typedef ssize_t Py_ssize_t;
+typedef int PyGILState_STATE;
+
+static struct {
+    int (*IsInitialized)(void);
+    void (*InitializeEx)(int);
+    void *(*EvalSaveThread)(void);
+    PyGILState_STATE (*GILStateEnsure)(void);
+    void (*GILStateRelease)(PyGILState_STATE);
+    int (*IsFinalizing)(void);
+    void (*SetPythonHome)(const wchar_t *);
+    wchar_t *(*DecodeLocale)(const char *, size_t *);
+    PyObject *(*ImportModule)(const char *);
+    PyObject *(*GetAttrString)(PyObject *, const char *);
+    PyObject *(*CallObject)(PyObject *, PyObject *);
+    PyObject *(*CallFunctionObjArgs)(PyObject *, ...);
+    PyObject *(*BuildValue)(const char *, ...);
+    PyObject *(*FloatFromDouble)(double);
+    double (*FloatAsDouble)(PyObject *);
+    PyObject *(*LongFromLong)(long);
+    long (*LongAsLong)(PyObject *);
+    PyObject *(*LongFromVoidPtr)(void *);
+    PyObject *(*UnicodeFromString)(const char *);
+    const char *(*UnicodeAsUTF8)(PyObject *);
+    PyObject *(*BytesFromStringAndSize)(const char *, Py_ssize_t);
+    int (*BytesAsStringAndSize)(PyObject *, char **, Py_ssize_t *);
+    PyObject *(*TupleNew)(Py_ssize_t);
+    int (*TupleSetItem)(PyObject *, Py_ssize_t, PyObject *);
+    PyObject *(*SequenceGetItem)(PyObject *, Py_ssize_t);
+    Py_ssize_t (*SequenceSize)(PyObject *);
+    int (*SequenceContains)(PyObject *, PyObject *);
+    int (*ObjectIsTrue)(PyObject *);
+    PyObject *(*ObjectStr)(PyObject *);
+    void (*IncRef)(PyObject *);
+    void (*DecRef)(PyObject *);
+    PyObject *(*ErrOccurred)(void);
+    void (*ErrFetch)(PyObject **, PyObject **, PyObject **);
+    void (*ErrNormalize)(PyObject **, PyObject **, PyObject **);
+    void (*ErrClear)(void);
+    int (*RunSimpleString)(const char *);
+    PyObject *None;
+} py;
+
+static pthread_mutex_t g_lock = PTHREAD_MUTEX_INITIALIZER;
+static int g_ready = 0;             /* the API is resolved and an interpreter is running */
+static int g_started_here = 0;      /* this library started the interpreter (never finalised) */
+static char g_error[1024];          /* why the runtime could not be set up */
+
+/* ---- the instance --------------------------------------------------------------------- */
+#define MAGIC 0x414d4446u           /* "AMDF" */
+
+typedef struct {
+    unsigned magic;
+    char *name;
+    fmi2CallbackFunctions cb;
+    int logging_on;
+    PyObject *bridge;               /* the Python _Bridge object */
+    PyObject *do_step;              /* its bound do_step method (the hot call) */
+    double *reals;                  /* fast Real slots: inputs then outputs */
+    int *ints;                      /* fast Integer output slots */
+    int *real_slot, *int_slot;      /* value reference -> slot, -1 if not fast */
+    unsigned char *real_input;      /* per value reference: 1 if its slot is an input */
+    unsigned n_vr;                  /* size of the maps (largest value reference + 1) */
+    PyObject *strings;              /* keeps the last fmi2GetString results alive */
+    double time;
+    int terminated;
+} Instance;
+
+typedef struct {
+    PyObject *state;                /* the slave's state object */
+    PyObject *bytes;                /* its serialisation, cached by SerializedFMUstateSize */
+} State;
+
+/* ---- logging ------------------------------------------------------------------------------ */
+static void log_msg(Instance *c, fmi2Status status, const char *category, const char *fmt, ...) {
+    char text[4096];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(text, sizeof text, fmt, ap);
+    va_end(ap);
+    if (c == NULL || c->cb.logger == NULL) {
+        fprintf(stderr, "amd-cosim FMU: %s\n", text);
+        return;
+    }
+    if (status == fmi2OK && !c->logging_on) return;
+    /* the logger's message is a format string: pass the text as the argument of "%s" is
+     * not understood by hosts that print the format as is, so escape '%' instead */
+    char escaped[8192];
+    size_t j = 0;
+    for (size_t i = 0; text[i] && j + 2 < sizeof escaped; ++i) {
+        if (text[i] == '%') escaped[j++] = '%';
+        escaped[j++] = text[i];
+    }
+    escaped[j] = 0;
+    c->cb.logger(c->cb.componentEnvironment, c->name, status, category, escaped);
+}
+
+static const char *category_of(int status) {
+    switch (status) {
+    case fmi2Warning: return "logStatusWarning";
+    case fmi2Discard: return "logStatusDiscard";
+    case fmi2Error: return "logStatusError";
+    case fmi2Fatal: return "logStatusFatal";
+    default: return "logAll";
+    }
+}
+
+/* Called by the Python side (through ctypes, the GIL released) for every message. */
+static void python_log(void *instance, int status, const char *category, const char *message) {
+    Instance *c = (Instance *)instance;
+    if (c == NULL || c->magic != MAGIC) return;
+    log_msg(c, (fmi2Status)status, category && *category ? category : category_of(status),
+            "%s", message ? message : "");
+}
+
+/* ---- finding and starting Python ------------------------------------------------------ */
+static void *sym(void *lib, const char *name, int required) {
+    void *p = dlsym(lib, name);
+    if (p == NULL && required && !g_error[0])
+        snprintf(g_error, sizeof g_error, "the Python runtime has no symbol %s", name);
+    return p;
+}
+
+static int resolve(void *lib) {
+    g_error[0] = 0;
+#define R(field, name) *(void **)&py.field = sym(lib, name, 1)
+    R(IsInitialized, "Py_IsInitialized");
+    R(InitializeEx, "Py_InitializeEx");
+    R(EvalSaveThread, "PyEval_SaveThread");
+    R(GILStateEnsure, "PyGILState_Ensure");
+    R(GILStateRelease, "PyGILState_Release");
+    R(DecodeLocale, "Py_DecodeLocale");
+    R(ImportModule, "PyImport_ImportModule");
+    R(GetAttrString, "PyObject_GetAttrString");
+    R(CallObject, "PyObject_CallObject");
+    R(CallFunctionObjArgs, "PyObject_CallFunctionObjArgs");
+    R(BuildValue, "Py_BuildValue");
+    R(FloatFromDouble, "PyFloat_FromDouble");
+    R(FloatAsDouble, "PyFloat_AsDouble");
+    R(LongFromLong, "PyLong_FromLong");
+    R(LongAsLong, "PyLong_AsLong");
+    R(LongFromVoidPtr, "PyLong_FromVoidPtr");
+    R(UnicodeFromString, "PyUnicode_FromString");
+    R(UnicodeAsUTF8, "PyUnicode_AsUTF8");
+    R(BytesFromStringAndSize, "PyBytes_FromStringAndSize");
+    R(BytesAsStringAndSize, "PyBytes_AsStringAndSize");
+    R(TupleNew, "PyTuple_New");
+    R(TupleSetItem, "PyTuple_SetItem");
+    R(SequenceGetItem, "PySequence_GetItem");
+    R(SequenceSize, "PySequence_Size");
+    R(SequenceContains, "PySequence_Contains");
+    R(ObjectIsTrue, "PyObject_IsTrue");
+    R(ObjectStr, "PyObject_Str");
+    R(IncRef, "Py_IncRef");
+    R(DecRef, "Py_DecRef");
+    R(ErrOccurred, "PyErr_Occurred");
+    R(ErrFetch, "PyErr_Fetch");
+    R(ErrNormalize, "PyErr_NormalizeException");
+    R(ErrClear, "PyErr_Clear");
+    R(RunSimpleString, "PyRun_SimpleString");
+    py.None = (PyObject *)sym(lib, "_Py_NoneStruct", 1);
+#undef R
+    *(void **)&py.SetPythonHome = sym(lib, "Py_SetPythonHome", 0);
+    *(void **)&py.IsFinalizing = sym(lib, "Py_IsFinalizing", 0);
+    if (py.IsFinalizing == NULL) *(void **)&py.IsFinalizing = sym(lib, "_Py_IsFinalizing", 0);
+    return g_error[0] == 0;
+}
+
+/* resources/amd_bridge.cfg: "key=value" lines (libpython, home, path (repeated), module,
+ * fmi_module, guid). Returns the value of key (the n-th occurrence) or NULL. */
+static int cfg_get(const char *cfg, const char *key, int n, char *out, size_t size) {
+    size_t klen = strlen(key);
+    const char *p = cfg;
+    while (p && *p) {
+        const char *end = strchr(p, '\n');
+        size_t len = end ? (size_t)(end - p) : strlen(p);
+        if (len > klen && strncmp(p, key, klen) == 0 && p[klen] == '=') {
+            if (n-- == 0) {
+                size_t vlen = len - klen - 1;
+                if (vlen >= size) vlen = size - 1;
+                memcpy(out, p + klen + 1, vlen);
+                out[vlen] = 0;
+                return 1;
+            }
+        }
+        p = end ? end + 1 : NULL;
+    }
+    return 0;
+}
+
+static char *read_file(const char *path) {
+    FILE *f = fopen(path, "rb");
+    if (!f) return NULL;
+    fseek(f, 0, SEEK_END);
+    long n = ftell(f);
+    fseek(f, 0, SEEK_SET);
+    char *buf = n >= 0 ? malloc((size_t)n + 1) : NULL;
+    if (buf) {
+        size_t got = fread(buf, 1, (size_t)n, f);
+        buf[got] = 0;
+    }
+    fclose(f);
+    return buf;
+}
+
+/* Python-string literal of s (for the start-up script): backslashes and quotes escaped. */
+static void quote(const char *s, char *out, size_t size) {
+    size_t j = 0;
+    out[j++] = '\'';
+    for (; *s && j + 3 < size; ++s) {
+        if (*s == '\\' || *s == '\'') out[j++] = '\\';
+        out[j++] = *s;
+    }
+    out[j++] = '\'';
+    out[j] = 0;
+}
+
+static void pin_library(void) {
+    Dl_info info;
+    if (dladdr((void *)&pin_library, &info) && info.dli_fname)
+        dlopen(info.dli_fname, RTLD_NOW | RTLD_NOLOAD | RTLD_NODELETE);
+}
+
+/* Make sure an interpreter runs (under g_lock). 1 on success, else g_error says why. */
+static int ensure_python(const char *cfg) {
+    if (g_ready) return 1;
+    void *lib = NULL;
+    if (dlsym(RTLD_DEFAULT, "Py_IsInitialized") != NULL) {
+        lib = RTLD_DEFAULT;                        /* the host already holds Python */
+    } else {
+        char path[4096] = "";
+        const char *env = getenv("AMD_COSIM_LIBPYTHON");
+        if (env && *env) snprintf(path, sizeof path, "%s", env);
+        else if (!cfg_get(cfg, "libpython", 0, path, sizeof path)) {
+            snprintf(g_error, sizeof g_error, "no Python runtime: set AMD_COSIM_LIBPYTHON to the "
+                     "path of libpython3.x.so (the build recorded none)");
+            return 0;
+        }
+        lib = dlopen(path, RTLD_NOW | RTLD_GLOBAL);
+        if (lib == NULL) {
+            snprintf(g_error, sizeof g_error, "cannot load the Python runtime %s (%s%s): %s", path,
+                     env && *env ? "from " : "recorded at build time; override with ",
+                     "AMD_COSIM_LIBPYTHON", dlerror());
+            return 0;
+        }
+    }
+    if (!resolve(lib)) return 0;
+    if (!py.IsInitialized()) {
+        char home[4096];
+        const char *env_home = getenv("PYTHONHOME");
+        if ((env_home == NULL || !*env_home) && py.SetPythonHome &&
+            cfg_get(cfg, "home", 0, home, sizeof home)) {
+            static wchar_t *whome;          /* must outlive the interpreter */
+            whome = py.DecodeLocale(home, NULL);
+            if (whome) py.SetPythonHome(whome);
+        }
+        py.InitializeEx(0);
+        if (!py.IsInitialized()) {
+            snprintf(g_error, sizeof g_error, "the Python interpreter did not start");
+            return 0;
+        }
+        /* the build environment's site directories (numpy, numba, scipy live there) */
+        char dir[4096], q[8300], script[9000];
+        for (int i = 0; cfg_get(cfg, "path", i, dir, sizeof dir); ++i) {
+            quote(dir, q, sizeof q);
+            snprintf(script, sizeof script, "import site\nsite.addsitedir(%s)\n", q);
+            py.RunSimpleString(script);
+        }
+        g_started_here = 1;
+        py.EvalSaveThread();               /* release the GIL; never taken back to finalise */
+    }
+    g_ready = 1;
+    return 1;
+}
+
+static int python_usable(void) {
+    return g_ready && py.IsInitialized() && !(py.IsFinalizing && py.IsFinalizing());
+}
+
+/* The pending Python exception as text (cleared); under the GIL. */
+static void exception_text(char *out, size_t size) {
+    PyObject *type = NULL, *value = NULL, *tb = NULL;
+    py.ErrFetch(&type, &value, &tb);
+    py.ErrNormalize(&type, &value, &tb);
+    snprintf(out, size, "unknown Python error");
+    PyObject *s = value ? py.ObjectStr(value) : NULL;
+    if (s) {
+        const char *t = py.UnicodeAsUTF8(s);
+        if (t) snprintf(out, size, "%s", t);
+        py.DecRef(s);
+    }
+    if (py.ErrOccurred()) py.ErrClear();
+    if (type) py.DecRef(type);
+    if (value) py.DecRef(value);
+    if (tb) py.DecRef(tb);
+}
+
+/* Status of a Python result (an int status, or None for OK); steals the reference. */
+static fmi2Status status_of(Instance *c, const char *function, PyObject *result) {
+    if (result == NULL) {
+        char text[2048];
+        exception_text(text, sizeof text);
+        log_msg(c, fmi2Error, "logStatusError", "%s: %s: %s", c->name, function, text);
+        return fmi2Error;
+    }
+    long s = result == py.None ? 0 : py.LongAsLong(result);
+    py.DecRef(result);
+    if (s == -1 && py.ErrOccurred()) {
+        py.ErrClear();
+        log_msg(c, fmi2Error, "logStatusError", "%s: %s returned no status", c->name, function);
+        return fmi2Error;
+    }
+    return s < 0 || s > 4 ? fmi2Error : (fmi2Status)s;
+}
+
+#define INSTANCE(c, function, fail)                                                     \
+    Instance *c = (Instance *)component;                                               \
+    if (c == NULL || c->magic != MAGIC) return fail;                                    \
+    if (!python_usable() || c->bridge == NULL) {                                       \
+        log_msg(c, fmi2Fatal, "logStatusFatal", "%s: %s: the Python runtime is gone",  \
+                c->name, function);                                                    \
+        return fmi2Fatal;                                                              \
+    }
+
+/* ---- life cycle --------------------------------------------------------------------------- */
+/* fmuResourceLocation ("file:///path/resources", percent-encoded) as a plain path. */
+static char *uri_to_path(const char *uri) {
+    const char *p = uri;
+    if (strncmp(p, "file://", 7) == 0) {
+        p += 7;
+        if (strncmp(p, "localhost/", 10) == 0) p += 9;
+    } else if (strncmp(p, "file:", 5) == 0) {
+        p += 5;
+    }
+    char *out = malloc(strlen(p) + 1);
+    if (out == NULL) return NULL;
+    size_t j = 0;
+    for (size_t i = 0; p[i]; ++i) {
+        if (p[i] == '%' && p[i + 1] && p[i + 2]) {
+            char hex[3] = {p[i + 1], p[i + 2], 0};
+            out[j++] = (char)strtol(hex, NULL, 16);
+            i += 2;
+        } else {
+            out[j++] = p[i];
+        }
+    }
+    while (j > 1 && out[j - 1] == '/') --j;
+    out[j] = 0;
+    return out;
+}
+
+static void free_instance_memory(Instance *c) {
+    c->magic = 0;
+    free(c->name);
+    free(c->reals);
+    free(c->ints);
+    free(c->real_slot);
+    free(c->int_slot);
+    free(c->real_input);
+    free(c);
+}
+
+#define GIL_BEGIN PyGILState_STATE gil_ = py.GILStateEnsure();
+#define GIL_END py.GILStateRelease(gil_);
+
+/* bridge.<method>(*args) with the GIL held; args (a new reference or NULL) is consumed.
+ * Returns a new reference, or NULL with the Python exception pending. */
+static PyObject *invoke(Instance *c, const char *method, PyObject *args) {
+    PyObject *fn = py.GetAttrString(c->bridge, method);
+    PyObject *r = NULL;
+    if (fn != NULL) {
+        r = py.CallObject(fn, args);
+        py.DecRef(fn);
+    }
+    if (args) py.DecRef(args);
+    return r;
+}
+
+static fmi2Status call_simple(Instance *c, const char *function, const char *method) {
+    GIL_BEGIN
+    fmi2Status s = status_of(c, function, invoke(c, method, NULL));
+    GIL_END
+    return s;
+}
+
+static PyObject *vr_tuple(const fmi2ValueReference vr[], size_t nvr) {
+    PyObject *t = py.TupleNew((Py_ssize_t)nvr);
+    for (size_t i = 0; t && i < nvr; ++i) py.TupleSetItem(t, (Py_ssize_t)i, py.LongFromLong((long)vr[i]));
+    return t;
+}
+
+static PyObject *none(void) {
+    py.IncRef(py.None);
+    return py.None;
+}
+
+/* ---- instantiation ------------------------------------------------------------------------ */
+static int map_layout(Instance *c, PyObject *layout, char *err, size_t size) {
+    PyObject *ins = py.SequenceGetItem(layout, 0), *outs = py.SequenceGetItem(layout, 1),
+             *ints = py.SequenceGetItem(layout, 2);
+    int ok = ins && outs && ints;
+    Py_ssize_t ni = ok ? py.SequenceSize(ins) : 0, no = ok ? py.SequenceSize(outs) : 0,
+               nn = ok ? py.SequenceSize(ints) : 0;
+    long max_vr = -1;
+    long *vrs = ok ? calloc((size_t)(ni + no + nn) + 1, sizeof(long)) : NULL;
+    ok = ok && vrs != NULL;
+    for (Py_ssize_t i = 0; ok && i < ni + no + nn; ++i) {
+        PyObject *seq = i < ni ? ins : (i < ni + no ? outs : ints);
+        Py_ssize_t j = i < ni ? i : (i < ni + no ? i - ni : i - ni - no);
+        PyObject *v = py.SequenceGetItem(seq, j);
+        vrs[i] = v ? py.LongAsLong(v) : -1;
+        if (v) py.DecRef(v);
+        if (vrs[i] < 0) ok = 0;
+        else if (vrs[i] > max_vr) max_vr = vrs[i];
+    }
+    if (ok) {
+        c->n_vr = (unsigned)(max_vr + 1);
+        c->reals = calloc((size_t)(ni + no) + 1, sizeof(double));
+        c->ints = calloc((size_t)nn + 1, sizeof(int));
+        c->real_slot = malloc(sizeof(int) * (c->n_vr + 1));
+        c->int_slot = malloc(sizeof(int) * (c->n_vr + 1));
+        c->real_input = calloc(c->n_vr + 1, 1);
+        ok = c->reals && c->ints && c->real_slot && c->int_slot && c->real_input;
+    }
+    if (ok) {
+        for (unsigned v = 0; v < c->n_vr; ++v) c->real_slot[v] = c->int_slot[v] = -1;
+        for (Py_ssize_t i = 0; i < ni + no; ++i) {
+            c->real_slot[vrs[i]] = (int)i;
+            c->real_input[vrs[i]] = i < ni;
+        }
+        for (Py_ssize_t i = 0; i < nn; ++i) c->int_slot[vrs[ni + no + i]] = (int)i;
+        PyObject *r = invoke(c, "attach", py.BuildValue("(NnNn)", py.LongFromVoidPtr(c->reals),
+                                                        ni + no, py.LongFromVoidPtr(c->ints), nn));
+        if (r == NULL) {
+            exception_text(err, size);
+            ok = 0;
+        } else {
+            py.DecRef(r);
+        }
+    } else if (!err[0]) {
+        snprintf(err, size, "the slave's value layout is not valid");
+    }
+    free(vrs);
+    if (ins) py.DecRef(ins);
+    if (outs) py.DecRef(outs);
+    if (ints) py.DecRef(ints);
+    if (py.ErrOccurred()) py.ErrClear();
+    return ok;
+}
+
+static int start_slave(Instance *c, const char *cfg, const char *resources, int visible,
+                       char *err, size_t size) {
+    char module[256], fmi_module[256];
+    if (!cfg_get(cfg, "module", 0, module, sizeof module) ||
+        !cfg_get(cfg, "fmi_module", 0, fmi_module, sizeof fmi_module)) {
+        snprintf(err, size, "resources/amd_bridge.cfg names no module and fmi_module");
+        return 0;
+    }
+    int ok = 0;
+    GIL_BEGIN
+    PyObject *sys = py.ImportModule("sys"), *path = NULL, *insert = NULL, *r = NULL;
+    PyObject *mod = NULL, *fn = NULL;
+    if (sys) path = py.GetAttrString(sys, "path");
+    if (path) insert = py.GetAttrString(path, "insert");
+    PyObject *dir = py.UnicodeFromString(resources);
+    int present = path && dir ? py.SequenceContains(path, dir) : -1;
+    if (present == 1) {
+        r = none();
+    } else if (present == 0 && insert) {         /* the slave's modules live in resources/ */
+        PyObject *args = py.BuildValue("(iO)", 0, dir);
+        r = args ? py.CallObject(insert, args) : NULL;
+        if (args) py.DecRef(args);
+    }
+    if (dir) py.DecRef(dir);
+    if (r) mod = py.ImportModule(fmi_module);
+    if (mod) fn = py.GetAttrString(mod, "_bridge_instantiate");
+    if (fn) {
+        PyObject *args = py.BuildValue("(sssiiNN)", module, c->name, resources, visible,
+                                       c->logging_on, py.LongFromVoidPtr(c),
+                                       py.LongFromVoidPtr((void *)&python_log));
+        c->bridge = py.CallObject(fn, args);
+        py.DecRef(args);
+    }
+    if (c->bridge == NULL) {
+        exception_text(err, size);
+    } else {
+        PyObject *layout = invoke(c, "layout", NULL);
+        if (layout == NULL) exception_text(err, size);
+        else {
+            ok = map_layout(c, layout, err, size);
+            py.DecRef(layout);
+        }
+        if (ok) {
+            c->do_step = py.GetAttrString(c->bridge, "do_step");
+            ok = c->do_step != NULL;
+            if (!ok) exception_text(err, size);
+        }
+    }
+    if (r) py.DecRef(r);
+    if (insert) py.DecRef(insert);
+    if (path) py.DecRef(path);
+    if (sys) py.DecRef(sys);
+    if (mod) py.DecRef(mod);
+    if (fn) py.DecRef(fn);
+    if (!ok && c->bridge) {
+        py.DecRef(c->bridge);
+        c->bridge = NULL;
+    }
+    GIL_END
+    return ok;
+}
+
+EXPORT const char *fmi2GetTypesPlatform(void) { return "default"; }
+EXPORT const char *fmi2GetVersion(void) { return "2.0"; }
+
+EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String guid,
+                                     fmi2String resourceLocation,
+                                     const fmi2CallbackFunctions *functions, fmi2Boolean visible,
+                                     fmi2Boolean loggingOn) {
+    Instance *c = calloc(1, sizeof *c);
+    if (c == NULL) return NULL;
+    c->magic = MAGIC;
+    c->name = strdup(instanceName ? instanceName : "");
+    if (functions) c->cb = *functions;
+    c->logging_on = loggingOn;
+    char err[8192] = "";
+    char *resources = NULL, *cfg = NULL;
+    if (fmuType != fmi2CoSimulation) {
+        snprintf(err, sizeof err, "fmuType: this FMU supports co-simulation only");
+    } else if (resourceLocation == NULL || !*resourceLocation) {
+        snprintf(err, sizeof err, "fmuResourceLocation is missing");
+    } else {
+        resources = uri_to_path(resourceLocation);
+        char path[4200];
+        if (resources == NULL) resources = strdup("");
+        snprintf(path, sizeof path, "%s/amd_bridge.cfg", resources);
+        cfg = read_file(path);
+        char want[128];
+        if (cfg == NULL)
+            snprintf(err, sizeof err, "cannot read %s (fmuResourceLocation %s)", path, resourceLocation);
+        else if (guid && cfg_get(cfg, "guid", 0, want, sizeof want) && strcmp(want, guid) != 0)
+            snprintf(err, sizeof err, "GUID %s does not match this FMU's %s", guid, want);
+    }
+    if (!err[0]) {
+        pthread_mutex_lock(&g_lock);
+        int ok = ensure_python(cfg);
+        if (ok) pin_library();
+        else snprintf(err, sizeof err, "%s", g_error);
+        pthread_mutex_unlock(&g_lock);
+        if (ok && !python_usable()) snprintf(err, sizeof err, "the Python runtime is finalising");
+    }
+    if (!err[0]) start_slave(c, cfg, resources, visible, err, sizeof err);
+    free(resources);
+    free(cfg);
+    if (err[0]) {
+        log_msg(c, fmi2Error, "logStatusError", "%s: fmi2Instantiate: %s", c->name, err);
+        free_instance_memory(c);
+        return NULL;
+    }
+    return c;
+}
+
+EXPORT void fmi2FreeInstance(fmi2Component component) {
+    Instance *c = (Instance *)component;
+    if (c == NULL || c->magic != MAGIC) return;
+    if (!python_usable()) {     /* the host's interpreter is finalising: leave Python alone */
+        c->magic = 0;           /* (its objects may still view the buffers: keep them) */
+        return;
+    }
+    GIL_BEGIN
+    if (c->bridge) {
+        PyObject *r = invoke(c, "detach", NULL);   /* the slave keeps private copies */
+        if (r) py.DecRef(r);
+        else py.ErrClear();
+        py.DecRef(c->bridge);
+    }
+    if (c->do_step) py.DecRef(c->do_step);
+    if (c->strings) py.DecRef(c->strings);
+    GIL_END
+    free_instance_memory(c);
+}
+
+EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component component, fmi2Boolean loggingOn,
+                                      size_t nCategories, const fmi2String categories[]) {
+    (void)nCategories; (void)categories;
+    Instance *c = (Instance *)component;
+    if (c == NULL || c->magic != MAGIC) return fmi2Error;
+    c->logging_on = loggingOn;
+    return fmi2OK;
+}
+
+EXPORT fmi2Status fmi2SetupExperiment(fmi2Component component, fmi2Boolean toleranceDefined,
+                                      fmi2Real tolerance, fmi2Real startTime,
+                                      fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
+    INSTANCE(c, "fmi2SetupExperiment", fmi2Error)
+    c->time = startTime;
+    GIL_BEGIN
+    PyObject *stop = stopTimeDefined ? py.FloatFromDouble(stopTime) : none();
+    PyObject *tol = toleranceDefined ? py.FloatFromDouble(tolerance) : none();
+    fmi2Status s = status_of(c, "fmi2SetupExperiment",
+                             invoke(c, "setup_experiment", py.BuildValue("(dNN)", startTime, stop, tol)));
+    GIL_END
+    return s;
+}
+
+EXPORT fmi2Status fmi2EnterInitializationMode(fmi2Component component) {
+    INSTANCE(c, "fmi2EnterInitializationMode", fmi2Error)
+    return call_simple(c, "fmi2EnterInitializationMode", "enter_initialization_mode");
+}
+
+EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component component) {
+    INSTANCE(c, "fmi2ExitInitializationMode", fmi2Error)
+    return call_simple(c, "fmi2ExitInitializationMode", "exit_initialization_mode");
+}
+
+EXPORT fmi2Status fmi2Terminate(fmi2Component component) {
+    INSTANCE(c, "fmi2Terminate", fmi2Error)
+    c->terminated = 1;
+    return call_simple(c, "fmi2Terminate", "terminate");
+}
+
+EXPORT fmi2Status fmi2Reset(fmi2Component component) {
+    INSTANCE(c, "fmi2Reset", fmi2Error)
+    c->terminated = 0;
+    return call_simple(c, "fmi2Reset", "reset");
+}
+
+EXPORT fmi2Status fmi2DoStep(fmi2Component component, fmi2Real currentCommunicationPoint,
+                             fmi2Real communicationStepSize,
+                             fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
+    (void)noSetFMUStatePriorToCurrentPoint;
+    INSTANCE(c, "fmi2DoStep", fmi2Error)
+    c->time = currentCommunicationPoint;
+    GIL_BEGIN
+    PyObject *t = py.FloatFromDouble(currentCommunicationPoint);
+    PyObject *h = py.FloatFromDouble(communicationStepSize);
+    PyObject *r = py.CallFunctionObjArgs(c->do_step, t, h, NULL);
+    py.DecRef(t);
+    py.DecRef(h);
+    fmi2Status s = status_of(c, "fmi2DoStep", r);
+    GIL_END
+    return s;
+}
+
+EXPORT fmi2Status fmi2CancelStep(fmi2Component component) {
+    INSTANCE(c, "fmi2CancelStep", fmi2Error)
+    log_msg(c, fmi2Error, "logStatusError", "%s: fmi2CancelStep: doStep is never asynchronous",
+            c->name);
+    return fmi2Error;
+}
+
+/* ---- values ------------------------------------------------------------------------------- */
+#define CHECK_ARRAYS(function)                                                          \
+    if (nvr > 0 && (vr == NULL || value == NULL)) {                                    \
+        log_msg(c, fmi2Error, "logStatusError", "%s: " function ": NULL array", c->name); \
+        return fmi2Error;                                                              \
+    }
+
+EXPORT fmi2Status fmi2SetReal(fmi2Component component, const fmi2ValueReference vr[], size_t nvr,
+                              const fmi2Real value[]) {
+    INSTANCE(c, "fmi2SetReal", fmi2Error)
+    CHECK_ARRAYS("fmi2SetReal")
+    size_t i;
+    for (i = 0; i < nvr; ++i)
+        if (vr[i] >= c->n_vr || c->real_slot[vr[i]] < 0 || !c->real_input[vr[i]]) break;
+    if (i == nvr) {                               /* inputs only: no interpreter */
+        for (i = 0; i < nvr; ++i) c->reals[c->real_slot[vr[i]]] = value[i];
+        return fmi2OK;
+    }
+    GIL_BEGIN
+    PyObject *values = py.TupleNew((Py_ssize_t)nvr);
+    for (i = 0; values && i < nvr; ++i) py.TupleSetItem(values, (Py_ssize_t)i, py.FloatFromDouble(value[i]));
+    fmi2Status s = status_of(c, "fmi2SetReal",
+                             invoke(c, "set_real", py.BuildValue("(NN)", vr_tuple(vr, nvr), values)));
+    GIL_END
+    return s;
+}
+
+EXPORT fmi2Status fmi2GetReal(fmi2Component component, const fmi2ValueReference vr[], size_t nvr,
+                              fmi2Real value[]) {
+    INSTANCE(c, "fmi2GetReal", fmi2Error)
+    CHECK_ARRAYS("fmi2GetReal")
+    size_t i;
+    for (i = 0; i < nvr; ++i)
+        if (vr[i] >= c->n_vr || c->real_slot[vr[i]] < 0) break;
+    if (i == nvr) {                               /* inputs and outputs: no interpreter */
+        for (i = 0; i < nvr; ++i) value[i] = c->reals[c->real_slot[vr[i]]];
+        return fmi2OK;
+    }
+    fmi2Status s = fmi2OK;
+    GIL_BEGIN
+    PyObject *r = invoke(c, "get_real", py.BuildValue("(N)", vr_tuple(vr, nvr)));
+    if (r == NULL) s = status_of(c, "fmi2GetReal", NULL);
+    for (i = 0; r && i < nvr; ++i) {
+        PyObject *v = py.SequenceGetItem(r, (Py_ssize_t)i);
+        value[i] = v ? py.FloatAsDouble(v) : 0.0;
+        if (v) py.DecRef(v);
+    }
+    if (r) {
+        py.DecRef(r);
+        if (py.ErrOccurred()) s = status_of(c, "fmi2GetReal", NULL);
+    }
+    GIL_END
+    return s;
+}
+
+EXPORT fmi2Status fmi2GetInteger(fmi2Component component, const fmi2ValueReference vr[],
+                                 size_t nvr, fmi2Integer value[]) {
+    INSTANCE(c, "fmi2GetInteger", fmi2Error)
+    CHECK_ARRAYS("fmi2GetInteger")
+    size_t i;
+    for (i = 0; i < nvr; ++i)
+        if (vr[i] >= c->n_vr || c->int_slot[vr[i]] < 0) break;
+    if (i == nvr) {
+        for (i = 0; i < nvr; ++i) value[i] = c->ints[c->int_slot[vr[i]]];
+        return fmi2OK;
+    }
+    fmi2Status s = fmi2OK;
+    GIL_BEGIN
+    PyObject *r = invoke(c, "get_integer", py.BuildValue("(N)", vr_tuple(vr, nvr)));
+    if (r == NULL) s = status_of(c, "fmi2GetInteger", NULL);
+    for (i = 0; r && i < nvr; ++i) {
+        PyObject *v = py.SequenceGetItem(r, (Py_ssize_t)i);
+        value[i] = v ? (fmi2Integer)py.LongAsLong(v) : 0;
+        if (v) py.DecRef(v);
+    }
+    if (r) {
+        py.DecRef(r);
+        if (py.ErrOccurred()) s = status_of(c, "fmi2GetInteger", NULL);
+    }
+    GIL_END
+    return s;
+}
+
+EXPORT fmi2Status fmi2GetBoolean(fmi2Component component, const fmi2ValueReference vr[],
+                                 size_t nvr, fmi2Boolean value[]) {
+    INSTANCE(c, "fmi2GetBoolean", fmi2Error)
+    CHECK_ARRAYS("fmi2GetBoolean")
+    fmi2Status s = fmi2OK;
+    GIL_BEGIN
+    PyObject *r = invoke(c, "get_boolean", py.BuildValue("(N)", vr_tuple(vr, nvr)));
+    if (r == NULL) s = status_of(c, "fmi2GetBoolean", NULL);
+    for (size_t i = 0; r && i < nvr; ++i) {
+        PyObject *v = py.SequenceGetItem(r, (Py_ssize_t)i);
+        value[i] = v ? py.ObjectIsTrue(v) == 1 : 0;
+        if (v) py.DecRef(v);
+    }
+    if (r) {
+        py.DecRef(r);
+        if (py.ErrOccurred()) s = status_of(c, "fmi2GetBoolean", NULL);
+    }
+    GIL_END
+    return s;
+}
+
+EXPORT fmi2Status fmi2GetString(fmi2Component component, const fmi2ValueReference vr[],
+                                size_t nvr, fmi2String value[]) {
+    INSTANCE(c, "fmi2GetString", fmi2Error)
+    CHECK_ARRAYS("fmi2GetString")
+    fmi2Status s = fmi2OK;
+    GIL_BEGIN
+    PyObject *r = invoke(c, "get_string", py.BuildValue("(N)", vr_tuple(vr, nvr)));
+    if (r == NULL) s = status_of(c, "fmi2GetString", NULL);
+    else {
+        if (c->strings) py.DecRef(c->strings);  /* the previous call's strings */
+        c->strings = r;                          /* keeps this call's strings alive */
+    }
+    for (size_t i = 0; r && i < nvr; ++i) {
+        PyObject *v = py.SequenceGetItem(r, (Py_ssize_t)i);   /* the list holds it */
+        value[i] = v ? py.UnicodeAsUTF8(v) : "";
+        if (value[i] == NULL) value[i] = "";
+        if (v) py.DecRef(v);
+    }
+    if (r && py.ErrOccurred()) s = status_of(c, "fmi2GetString", NULL);
+    GIL_END
+    return s;
+}
+
+static fmi2Status set_values(Instance *c, const char *function, const char *method,
+                             const fmi2ValueReference vr[], size_t nvr, const void *value,
+                             int kind) {
+    GIL_BEGIN
+    PyObject *values = py.TupleNew((Py_ssize_t)nvr);
+    for (size_t i = 0; values && i < nvr; ++i) {
+        PyObject *v;
+        if (kind == 's') {
+            const char *text = ((const fmi2String *)value)[i];
+            v = py.UnicodeFromString(text ? text : "");
+            if (v == NULL) { py.ErrClear(); v = py.UnicodeFromString(""); }
+        } else {
+            v = py.LongFromLong((long)((const int *)value)[i]);
+        }
+        py.TupleSetItem(values, (Py_ssize_t)i, v);
+    }
+    fmi2Status s = status_of(c, function,
+                             invoke(c, method, py.BuildValue("(NN)", vr_tuple(vr, nvr), values)));
+    GIL_END
+    return s;
+}
+
+EXPORT fmi2Status fmi2SetInteger(fmi2Component component, const fmi2ValueReference vr[],
+                                 size_t nvr, const fmi2Integer value[]) {
+    INSTANCE(c, "fmi2SetInteger", fmi2Error)
+    CHECK_ARRAYS("fmi2SetInteger")
+    return set_values(c, "fmi2SetInteger", "set_integer", vr, nvr, value, 'i');
+}
+
+EXPORT fmi2Status fmi2SetBoolean(fmi2Component component, const fmi2ValueReference vr[],
+                                 size_t nvr, const fmi2Boolean value[]) {
+    INSTANCE(c, "fmi2SetBoolean", fmi2Error)
+    CHECK_ARRAYS("fmi2SetBoolean")
+    return set_values(c, "fmi2SetBoolean", "set_boolean", vr, nvr, value, 'b');
+}
+
+EXPORT fmi2Status fmi2SetString(fmi2Component component, const fmi2ValueReference vr[],
+                                size_t nvr, const fmi2String value[]) {
+    INSTANCE(c, "fmi2SetString", fmi2Error)
+    CHECK_ARRAYS("fmi2SetString")
+    return set_values(c, "fmi2SetString", "set_string", vr, nvr, value, 's');
+}
+
+/* ---- FMU state ---------------------------------------------------------------------------- */
+static void clear_state(State *st) {
+    if (st->state) py.DecRef(st->state);
+    if (st->bytes) py.DecRef(st->bytes);
+    st->state = st->bytes = NULL;
+}
+
+EXPORT fmi2Status fmi2GetFMUstate(fmi2Component component, fmi2FMUstate *FMUstate) {
+    INSTANCE(c, "fmi2GetFMUstate", fmi2Error)
+    if (FMUstate == NULL) return fmi2Error;
+    fmi2Status s = fmi2OK;
+    GIL_BEGIN
+    PyObject *r = invoke(c, "get_state", NULL);
+    if (r == NULL) {
+        s = status_of(c, "fmi2GetFMUstate", NULL);
+    } else {
+        State *st = (State *)*FMUstate;          /* an existing state is overwritten */
+        if (st == NULL) st = calloc(1, sizeof *st);
+        if (st == NULL) {
+            py.DecRef(r);
+            s = fmi2Error;
+        } else {
+            clear_state(st);
+            st->state = r;
+            *FMUstate = st;
+        }
+    }
+    GIL_END
+    return s;
+}
+
+EXPORT fmi2Status fmi2SetFMUstate(fmi2Component component, fmi2FMUstate FMUstate) {
+    INSTANCE(c, "fmi2SetFMUstate", fmi2Error)
+    State *st = (State *)FMUstate;
+    if (st == NULL || st->state == NULL) {
+        log_msg(c, fmi2Error, "logStatusError", "%s: fmi2SetFMUstate: no state", c->name);
+        return fmi2Error;
+    }
+    GIL_BEGIN
+    py.IncRef(st->state);
+    fmi2Status s = status_of(c, "fmi2SetFMUstate",
+                             invoke(c, "set_state", py.BuildValue("(N)", st->state)));
+    GIL_END
+    return s;
+}
+
+EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component component, fmi2FMUstate *FMUstate) {
+    Instance *c = (Instance *)component;
+    if (c == NULL || c->magic != MAGIC) return fmi2Error;
+    if (FMUstate == NULL || *FMUstate == NULL) return fmi2OK;
+    if (python_usable()) {
+        GIL_BEGIN
+        clear_state((State *)*FMUstate);
+        GIL_END
+        free(*FMUstate);
+    }
+    *FMUstate = NULL;
+    return fmi2OK;
+}
+
+static int ensure_bytes(Instance *c, State *st) {
+    if (st->bytes) return 1;
+    py.IncRef(st->state);
+    st->bytes = invoke(c, "serialize", py.BuildValue("(N)", st->state));
+    return st->bytes != NULL;
+}
+
+EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component component, fmi2FMUstate FMUstate,
+                                             size_t *size) {
+    INSTANCE(c, "fmi2SerializedFMUstateSize", fmi2Error)
+    State *st = (State *)FMUstate;
+    if (st == NULL || st->state == NULL || size == NULL) return fmi2Error;
+    fmi2Status s = fmi2OK;
+    GIL_BEGIN
+    char *data;
+    Py_ssize_t n;
+    if (!ensure_bytes(c, st) || py.BytesAsStringAndSize(st->bytes, &data, &n) != 0)
+        s = status_of(c, "fmi2SerializedFMUstateSize", NULL);
+    else
+        *size = (size_t)n;
+    GIL_END
+    return s;
+}
+
+EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component component, fmi2FMUstate FMUstate,
+                                        fmi2Byte serializedState[], size_t size) {
+    INSTANCE(c, "fmi2SerializeFMUstate", fmi2Error)
+    State *st = (State *)FMUstate;
+    if (st == NULL || st->state == NULL || (size > 0 && serializedState == NULL)) return fmi2Error;
+    fmi2Status s = fmi2OK;
+    GIL_BEGIN
+    char *data;
+    Py_ssize_t n;
+    if (!ensure_bytes(c, st) || py.BytesAsStringAndSize(st->bytes, &data, &n) != 0) {
+        s = status_of(c, "fmi2SerializeFMUstate", NULL);
+    } else if ((size_t)n > size) {
+        log_msg(c, fmi2Error, "logStatusError", "%s: fmi2SerializeFMUstate: size %zu < %zd",
+                c->name, size, n);
+        s = fmi2Error;
+    } else {
+        memcpy(serializedState, data, (size_t)n);
+    }
+    GIL_END
+    return s;
+}
+
+EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component component,
+                                          const fmi2Byte serializedState[], size_t size,
+                                          fmi2FMUstate *FMUstate) {
+    INSTANCE(c, "fmi2DeSerializeFMUstate", fmi2Error)
+    if (FMUstate == NULL || (size > 0 && serializedState == NULL)) return fmi2Error;
+    fmi2Status s = fmi2OK;
+    GIL_BEGIN
+    PyObject *r = invoke(c, "deserialize", py.BuildValue(
+        "(N)", py.BytesFromStringAndSize(serializedState, (Py_ssize_t)size)));
+    if (r == NULL) {
+        s = status_of(c, "fmi2DeSerializeFMUstate", NULL);
+    } else {
+        State *st = (State *)*FMUstate;
+        if (st == NULL) st = calloc(1, sizeof *st);
+        if (st == NULL) {
+            py.DecRef(r);
+            s = fmi2Error;
+        } else {
+            clear_state(st);
+            st->state = r;
+            *FMUstate = st;
+        }
+    }
+    GIL_END
+    return s;
+}
+
+/* ---- not supported (capabilities not declared in the model description) ------------------- */
+static fmi2Status unsupported(fmi2Component component, const char *function) {
+    Instance *c = (Instance *)component;
+    if (c == NULL || c->magic != MAGIC) return fmi2Error;
+    log_msg(c, fmi2Error, "logStatusError", "%s: %s is not supported by this FMU", c->name, function);
+    return fmi2Error;
+}
+
+EXPORT fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[],
+                                               size_t nu, const fmi2ValueReference z[], size_t nz,
+                                               const fmi2Real dv[], fmi2Real dz[]) {
+    (void)u; (void)nu; (void)z; (void)nz; (void)dv; (void)dz;
+    return unsupported(c, "fmi2GetDirectionalDerivative");
+}
+
+EXPORT fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
+                                              size_t nvr, const fmi2Integer order[],
+                                              const fmi2Real value[]) {
+    (void)vr; (void)nvr; (void)order; (void)value;
+    return unsupported(c, "fmi2SetRealInputDerivatives");
+}
+
+EXPORT fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
+                                               size_t nvr, const fmi2Integer order[],
+                                               fmi2Real value[]) {
+    (void)vr; (void)nvr; (void)order; (void)value;
+    return unsupported(c, "fmi2GetRealOutputDerivatives");
+}
+
+static fmi2Status no_async_status(fmi2Component component, const char *function) {
+    Instance *c = (Instance *)component;
+    if (c == NULL || c->magic != MAGIC) return fmi2Error;
+    log_msg(c, fmi2Discard, "logStatusDiscard", "%s: %s: doStep is never asynchronous", c->name,
+            function);
+    return fmi2Discard;
+}
+
+EXPORT fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) {
+    (void)s; (void)value;
+    return no_async_status(c, "fmi2GetStatus");
+}
+
+EXPORT fmi2Status fmi2GetRealStatus(fmi2Component component, const fmi2StatusKind s,
+                                    fmi2Real *value) {
+    Instance *c = (Instance *)component;
+    if (c != NULL && c->magic == MAGIC && s == fmi2LastSuccessfulTime && value != NULL) {
+        *value = c->time;
+        return fmi2OK;
+    }
+    return no_async_status(component, "fmi2GetRealStatus");
+}
+
+EXPORT fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) {
+    (void)s; (void)value;
+    return no_async_status(c, "fmi2GetIntegerStatus");
+}
+
+EXPORT fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
+    (void)s; (void)value;
+    return no_async_status(c, "fmi2GetBooleanStatus");
+}
+
+EXPORT fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
+    (void)s; (void)value;
+    return no_async_status(c, "fmi2GetStringStatus");
+}
