@@ -1,0 +1,345 @@
+"""amd-cosim's own FMI export library (fmus/bridge/amd_fmi2.c): life cycle, hosts, exits.
+
+Every check runs the FMUs in child processes where an abort at exit would show, and
+compares what they compute with the physics core or with an uninterrupted run.
+The full counts (20 fresh processes per FMU, 20 libcosim runs) are behind the
+``stress`` marker: ``pytest -m stress``.
+"""
+import json
+import os
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from amd_cosim import build
+from amd_cosim.fmi_host import Component
+
+FMUS = ("plant", "estimator", "controller", "ground_motion")
+FMPY = str(Path(sys.executable).parent / "fmpy")
+# (output checked, input fed, input value) per FMU for the C host
+C_HOST_PORTS = {"plant": ("interstory_drift_1", "a_g", 1.0),
+                "estimator": ("est_displacement_1", "measured_acceleration_1", 0.5),
+                "controller": ("U", "est_displacement_3", 0.01),
+                "ground_motion": ("a_g", None, 0.0)}
+
+needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is not installed")
+
+
+def _clean_env(tmp_path=None) -> dict:
+    """No preloading, no PYTHONPATH: what a user of another tool has."""
+    return {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "PYTHONPATH")}
+
+
+@needs_gcc
+@pytest.mark.parametrize("name", FMUS)
+def test_build_packs_the_export_library(fmu_dir, name):
+    with zipfile.ZipFile(fmu_dir / f"{name}.fmu") as z:
+        names = z.namelist()
+        cfg = z.read(build.BRIDGE_CONFIG).decode()
+        so = [n for n in names if n.startswith("binaries/linux64/")]
+        elf = z.read(so[0])
+    assert build.export_library(fmu_dir / f"{name}.fmu") == "amd-cosim"
+    assert len(so) == 1 and elf[:4] == b"\x7fELF"
+    assert b"libpythonfmu" not in elf and b"pythonfmu::" not in elf     # not pythonfmu's binary
+    assert any(n.startswith("binaries/win64/") for n in names)           # win64 kept (pythonfmu)
+    fields = dict(line.split("=", 1) for line in cfg.splitlines() if "=" in line and line[0] != "#")
+    assert fields["module"] == build.FMUS[name].module
+    assert Path(fields["libpython"]).exists()
+
+
+def _fmpy_simulate(fmu: Path, work: Path, env: dict, stop: float = 0.2) -> subprocess.CompletedProcess:
+    out = work / "out.csv"
+    if out.exists():
+        out.unlink()
+    return subprocess.run([FMPY, "simulate", str(fmu), "--stop-time", str(stop),
+                           "--output-interval", "0.001", "--output-file", str(out)],
+                          capture_output=True, text=True, cwd=work, env=env, timeout=600)
+
+
+def _exit_statuses(fmu_dir, tmp_path, name, runs):
+    work = tmp_path / name
+    work.mkdir()
+    env = _clean_env(tmp_path)
+    codes = []
+    for _ in range(runs):
+        p = _fmpy_simulate(fmu_dir / f"{name}.fmu", work, env)
+        codes.append(p.returncode)
+        assert p.returncode == 0, (codes, p.stderr[-3000:])
+        data = np.genfromtxt(work / "out.csv", delimiter=",", names=True)
+        assert len(data) == 201 and np.all(np.isfinite(data[C_HOST_PORTS[name][0]]))
+    return codes
+
+
+@needs_gcc
+@pytest.mark.parametrize("name", FMUS)
+def test_fmpy_simulate_exits_0_in_fresh_processes(fmu_dir, tmp_path, name):
+    """fmpy simulate frees the instance and unloads the library; every exit status is 0."""
+    assert _exit_statuses(fmu_dir, tmp_path, name, 2) == [0, 0]
+
+
+@pytest.mark.stress
+@needs_gcc
+@pytest.mark.parametrize("name", FMUS)
+def test_fmpy_simulate_exits_0_twenty_times(fmu_dir, tmp_path, name):
+    assert _exit_statuses(fmu_dir, tmp_path, name, 20) == [0] * 20
+
+
+def _libcosim_exit_statuses(fmu_dir, tmp_path, runs):
+    pytest.importorskip("libcosimpy")
+    from amd_cosim.crosscheck import _run_worker
+    from amd_cosim.ssp import export_ssp
+    ssp = export_ssp(tmp_path / "amd_system.ssp", {n: fmu_dir / f"{n}.fmu" for n in FMUS})
+    codes = []
+    for i in range(runs):
+        r = _run_worker("libcosim", ssp, 0.2, 0.001, tmp_path / f"libcosim{i}.npz")
+        codes.append(r["exit_code"])
+        assert r["exit_code"] == 0, codes
+        assert np.max(np.abs(r["series"]["plant.interstory_drift_1"])) > 0
+    return codes
+
+
+@needs_gcc
+def test_libcosim_runs_the_ssp_and_exits_0(fmu_dir, tmp_path):
+    assert _libcosim_exit_statuses(fmu_dir, tmp_path, 2) == [0, 0]
+
+
+@pytest.mark.stress
+@needs_gcc
+def test_libcosim_exits_0_twenty_times(fmu_dir, tmp_path):
+    assert _libcosim_exit_statuses(fmu_dir, tmp_path, 20) == [0] * 20
+
+
+# instantiate / free / instantiate, in a child process (an abort would show as its status)
+_CYCLES = r'''
+import json, sys
+import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+fmu, cycles, steps = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+md = read_model_description(fmu)
+vr = {v.name: v.valueReference for v in md.modelVariables}
+unzip = extract(fmu)
+results = []
+for cycle in range(cycles):
+    s = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
+                  instanceName=f"cycle{cycle}")
+    s.instantiate()
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    out = []
+    for k in range(steps):
+        s.setReal([vr["a_g"]], [np.sin(0.05 * k)])
+        s.doStep(k * 0.001, 0.001)
+        out.append(s.getReal([vr["interstory_drift_1"], vr["damper_stroke"]]))
+    if cycle % 10 == 0:          # fmi2Reset brings the instance back to its start
+        s.reset()
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+        s.exitInitializationMode()
+        again = []
+        for k in range(steps):
+            s.setReal([vr["a_g"]], [np.sin(0.05 * k)])
+            s.doStep(k * 0.001, 0.001)
+            again.append(s.getReal([vr["interstory_drift_1"], vr["damper_stroke"]]))
+        assert again == out
+    s.terminate()
+    s.freeInstance()             # fmi2FreeInstance, then the library is unloaded
+    results.append(out)
+print(json.dumps(results))
+'''
+
+
+@needs_gcc
+def test_instantiate_free_instantiate_100_times_in_one_process(fmu_dir, tmp_path):
+    from amdcosim_physics import RESPONSE, PlantModel, simulate
+    script = tmp_path / "cycles.py"
+    script.write_text(_CYCLES)
+    steps = 20
+    p = subprocess.run([sys.executable, str(script), str(fmu_dir / "plant.fmu"), "100", str(steps)],
+                       capture_output=True, text=True, env=_clean_env(tmp_path), timeout=900)
+    assert p.returncode == 0, p.stderr[-3000:]
+    runs = np.array(json.loads(p.stdout))
+    assert runs.shape == (100, steps, 2)
+    assert np.all(runs == runs[0])
+    a_g = np.sin(0.05 * np.arange(steps))
+    core = simulate(PlantModel.build(configuration="tmd"), a_g, 0.001)
+    want = core[1:, [RESPONSE["interstory_drift"].start, RESPONSE["displacement"].start + 3]]
+    np.testing.assert_array_equal(runs[0], want)
+
+
+def _plant_alone(fmu_dir, a_g, configuration):
+    c = Component(fmu_dir / "plant.fmu", f"alone_{configuration}")
+    c.set_start_values({"configuration": configuration})
+    c.initialize(0.0)
+    i, o = c.bind(["a_g"], ["interstory_drift_3", "damper_stroke"])
+    rows = []
+    for k, a in enumerate(a_g):
+        i[0] = a
+        c.set_inputs()
+        c.do_step(k * 0.001, 0.001)
+        c.read_outputs()
+        rows.append(o.copy())
+    c.terminate()
+    c.free()
+    return np.array(rows)
+
+
+@needs_gcc
+def test_two_fmus_and_two_instances_of_one_interleaved_equal_the_runs_alone(fmu_dir):
+    """Two plant instances (tmd, amd) and the ground-motion FMU stepped side by side in one
+    process, freed and instantiated again: each plant equals its uninterrupted run alone."""
+    n = 400
+    for cycle in range(2):
+        gm = Component(fmu_dir / "ground_motion.fmu", f"gm{cycle}")
+        pa = Component(fmu_dir / "plant.fmu", f"plant_a{cycle}")
+        pb = Component(fmu_dir / "plant.fmu", f"plant_b{cycle}")
+        pa.set_start_values({"configuration": "tmd"})
+        pb.set_start_values({"configuration": "amd"})
+        for c in (gm, pa, pb):
+            c.initialize(0.0)
+        _, g_out = gm.bind([], ["a_g"])
+        a_in, a_out = pa.bind(["a_g", "U"], ["interstory_drift_3", "damper_stroke"])
+        b_in, b_out = pb.bind(["a_g", "U"], ["interstory_drift_3", "damper_stroke"])
+        gm.read_outputs()
+        a_g, ra, rb = [], [], []
+        for k in range(n):
+            a_g.append(g_out[0])
+            a_in[:] = (g_out[0], 0.0)
+            b_in[:] = (g_out[0], 1e5 * np.sin(0.01 * k))
+            for c in (pa, pb):
+                c.set_inputs()
+                c.do_step(k * 0.001, 0.001)
+                c.read_outputs()
+            gm.do_step(k * 0.001, 0.001)
+            gm.read_outputs()
+            ra.append(a_out.copy())
+            rb.append(b_out.copy())
+        for c in (gm, pa, pb):
+            c.terminate()
+            c.free()
+        a_g = np.array(a_g)
+        np.testing.assert_array_equal(np.array(ra), _plant_alone(fmu_dir, a_g, "tmd"))
+        assert np.max(np.abs(np.array(ra) - np.array(rb))) > 1e-4       # really two instances
+    assert np.max(np.abs(a_g)) > 0.01
+
+
+def _c_host(tmp_path) -> Path:
+    host = tmp_path / "fmi2_host"
+    src = Path(__file__).with_name("c_host") / "fmi2_host.c"
+    subprocess.run(["gcc", "-O2", "-o", str(host), str(src), "-ldl"], check=True)
+    return host
+
+
+@needs_gcc
+@pytest.mark.parametrize("name", FMUS)
+def test_the_c_host_loads_each_fmu_without_preloading(fmu_dir, tmp_path, name):
+    """The gcc-built C host, no LD_PRELOAD, no PYTHONPATH: the export library finds and
+    starts Python itself. Three cycles of two instances each, freed, library unloaded."""
+    from fmpy import read_model_description
+    host = _c_host(tmp_path)
+    unzip = tmp_path / name
+    zipfile.ZipFile(fmu_dir / f"{name}.fmu").extractall(unzip)
+    md = read_model_description(str(fmu_dir / f"{name}.fmu"))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    lib = unzip / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
+    out, inp, value = C_HOST_PORTS[name]
+    steps = 200
+    p = subprocess.run([str(host), str(lib), (unzip / "resources").as_uri(), md.guid,
+                        str(vr[inp]) if inp else "-1", str(value), str(vr[out]), str(steps),
+                        "0.001", "3", "2"],
+                       capture_output=True, text=True, env=_clean_env(tmp_path), timeout=600,
+                       cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-3000:]
+    got = [float(x) for x in p.stdout.split()]
+    assert len(got) == 6 and len(set(got)) == 1, got
+    # the same FMU, the same input, through fmpy in this process
+    c = Component(fmu_dir / f"{name}.fmu", f"{name}_ref")
+    c.initialize(0.0)
+    i, o = c.bind([inp] if inp else [], [out])
+    for k in range(steps):
+        if inp:
+            i[0] = value
+        c.set_inputs()
+        c.do_step(k * 0.001, 0.001)
+    c.read_outputs()
+    c.terminate()
+    c.free()
+    assert got[0] == o[0]
+    if name == "plant":       # and against the physics core
+        from amdcosim_physics import RESPONSE, PlantModel, simulate
+        want = simulate(PlantModel.build(configuration="tmd"), np.full(steps, value), 0.001)[
+            -1, RESPONSE["interstory_drift"].start]
+        assert got[0] == want and abs(want) > 1e-4
+
+
+@needs_gcc
+def test_a_missing_python_runtime_is_a_clear_error(fmu_dir, tmp_path):
+    """AMD_COSIM_LIBPYTHON pointing nowhere: fmi2Instantiate fails with a message naming it."""
+    from fmpy import read_model_description
+    host = _c_host(tmp_path)
+    unzip = tmp_path / "plant"
+    zipfile.ZipFile(fmu_dir / "plant.fmu").extractall(unzip)
+    md = read_model_description(str(fmu_dir / "plant.fmu"))
+    lib = unzip / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
+    env = dict(_clean_env(tmp_path), AMD_COSIM_LIBPYTHON=str(tmp_path / "no_libpython.so"))
+    p = subprocess.run([str(host), str(lib), (unzip / "resources").as_uri(), md.guid, "-1", "0",
+                        "0", "1", "0.001"], capture_output=True, text=True, env=env, timeout=120)
+    assert p.returncode == 3
+    assert "AMD_COSIM_LIBPYTHON" in p.stderr and "no_libpython.so" in p.stderr
+
+
+@needs_gcc
+def test_logger_gets_messages_and_a_bad_guid_is_refused(fmu_dir):
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, defaultCallbacks
+    from amd_cosim.fmi_host import FmiCallError
+    c = Component(fmu_dir / "plant.fmu", "plant")
+    c.set_start_values({"k_1": -1.0})
+    with pytest.raises(FmiCallError, match="k_1"):
+        c.initialize(0.0)
+    assert any("[error]" in line and "initialisation refused" in line for line in c.log)
+    c.free()
+    md = read_model_description(str(fmu_dir / "plant.fmu"))
+    messages = []
+    logger = fmi2CallbackLoggerTYPE(lambda env, name, status, category, message:
+                                    messages.append((status, message.decode())))
+    callbacks = fmi2CallbackFunctions(logger=logger, allocateMemory=defaultCallbacks.allocateMemory,
+                                      freeMemory=defaultCallbacks.freeMemory)
+    s = FMU2Slave(guid="{not-this-fmu}", unzipDirectory=extract(str(fmu_dir / "plant.fmu")),
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="wrong")
+    with pytest.raises(Exception):
+        s.instantiate(callbacks=callbacks)
+    assert messages and messages[0][0] == 3          # fmi2Error, with the reason
+    assert "{not-this-fmu}" in messages[0][1] and md.guid in messages[0][1]
+
+
+def test_without_a_compiler_the_build_falls_back_to_pythonfmu(tmp_path, capfd):
+    env_cc = os.environ.get("AMD_COSIM_CC")
+    os.environ["AMD_COSIM_CC"] = str(tmp_path / "no-such-cc")
+    try:
+        build.build_all(tmp_path, ["ground_motion"], quiet=True)
+    finally:
+        if env_cc is None:
+            del os.environ["AMD_COSIM_CC"]
+        else:
+            os.environ["AMD_COSIM_CC"] = env_cc
+    err = capfd.readouterr().err
+    assert "no C compiler found" in err and "pythonfmu" in err and "AMD_COSIM_CC" in err
+    fmu = tmp_path / "ground_motion.fmu"
+    assert build.export_library(fmu) == "pythonfmu"
+    c = Component(fmu, "gm_pythonfmu")
+    assert c.export_library == "pythonfmu"
+    c.initialize(0.0)
+    _, o = c.bind([], ["a_g"])
+    c.do_step(0.0, 0.001)
+    c.read_outputs()
+    from amd_cosim.records import elcentro_peer
+    rec = elcentro_peer().scaled_to(4.9)
+    assert o[0] == pytest.approx(float(np.interp(0.001, rec.time, rec.acceleration)), rel=1e-12)
+    c.free()            # a no-op for pythonfmu's library (its exit problem)
