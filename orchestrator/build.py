@@ -103,24 +103,55 @@ BRIDGE_SOURCE = "bridge/amd_fmi2.c"
 BRIDGE_CONFIG = "resources/amd_bridge.cfg"
 
 
-def compile_bridge(folder: Path, quiet: bool = False) -> Path | None:
-    """Compile the export library into ``folder``; None (and a plain message) without a
-    working C compiler: the FMUs then keep pythonfmu's library."""
+def c_compiler() -> str | None:
+    """The C compiler: $AMD_COSIM_CC (empty or 'none': no compiler), else gcc or cc."""
     cc = os.environ.get("AMD_COSIM_CC")
     if cc is None:
         cc = shutil.which("gcc") or shutil.which("cc") or ""
-    why = None
-    if not cc or shutil.which(cc) is None:
-        why = f"no C compiler found ({'AMD_COSIM_CC=' + repr(cc) if 'AMD_COSIM_CC' in os.environ else 'gcc, cc'})"
-    else:
-        lib = Path(folder) / "libamd_fmi2.so"
-        cmd = [cc, "-shared", "-fPIC", "-O2", "-std=c11", "-fvisibility=hidden",
-               "-Wl,-Bsymbolic", "-o", str(lib), str(fmu_sources_root() / BRIDGE_SOURCE),
-               "-ldl", "-lpthread"]
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        if proc.returncode == 0:
-            return lib
-        why = f"{cc} failed: {(proc.stderr or proc.stdout).strip().splitlines()[-1:]}"
+    return cc if cc and shutil.which(cc) else None
+
+
+def compile_shared(source: Path, lib: Path) -> str | None:
+    """Compile one C file into a shared library; None on success, else why not."""
+    cc = c_compiler()
+    if cc is None:
+        where = (f"AMD_COSIM_CC={os.environ['AMD_COSIM_CC']!r}" if "AMD_COSIM_CC" in os.environ
+                 else "gcc, cc")
+        return f"no C compiler found ({where})"
+    cmd = [cc, "-shared", "-fPIC", "-O2", "-std=c11", "-fvisibility=hidden", "-Wl,-Bsymbolic",
+           "-o", str(lib), str(source), "-ldl", "-lpthread"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        return f"{cc} failed: {(proc.stderr or proc.stdout).strip()[-500:]}"
+    return None
+
+
+def compile_cached(source: Path, stem: str) -> Path | None:
+    """A shared library of ``source`` compiled once per content and compiler, kept in
+    the temporary folder; None without a working compiler."""
+    import hashlib
+    cc = c_compiler()
+    if cc is None:
+        return None
+    key = hashlib.sha256(Path(source).read_bytes() + cc.encode()).hexdigest()[:16]
+    folder = Path(tempfile.gettempdir()) / f"amd-cosim-{os.getuid()}"
+    lib = folder / f"{stem}-{key}.so"
+    if not lib.exists():
+        folder.mkdir(parents=True, exist_ok=True)
+        tmp = folder / f".{stem}-{key}-{os.getpid()}.so"
+        if compile_shared(Path(source), tmp) is not None:
+            return None
+        os.replace(tmp, lib)
+    return lib
+
+
+def compile_bridge(folder: Path, quiet: bool = False) -> Path | None:
+    """Compile the export library into ``folder``; None (and a plain message) without a
+    working C compiler: the FMUs then keep pythonfmu's library."""
+    lib = Path(folder) / "libamd_fmi2.so"
+    why = compile_shared(fmu_sources_root() / BRIDGE_SOURCE, lib)
+    if why is None:
+        return lib
     if not quiet:
         print(f"amd-cosim build: {why}; the FMUs keep pythonfmu 0.7's export library, "
               "which may abort at process exit (docs/interoperability.md)", file=sys.stderr)

@@ -21,6 +21,7 @@ nothing and the instance lives until the process ends.
 from __future__ import annotations
 
 import atexit
+import ctypes
 import shutil
 from collections import deque
 from pathlib import Path
@@ -205,6 +206,9 @@ class Component:
             *[self.variable(n).valueReference for n in ints])
         self._int_val = (fmi2Integer * len(ints))()
         self._n_in, self._n_out, self._n_int = len(inputs), len(reals), len(ints)
+        # per recorded output: its Real index j (>= 0) or Integer index as -1 - j
+        position = {n: j for j, n in enumerate(reals)} | {n: -1 - j for j, n in enumerate(ints)}
+        self._rec_src = np.array([position[n] for n in outputs], dtype=np.int64)
         in_view = np.ctypeslib.as_array(self._in_val) if inputs else np.zeros(0)
         if not ints:
             self._merge = None
@@ -220,6 +224,19 @@ class Component:
     # 2 us a call); their status is checked here, in one place, as for every other call.
     def _raw(self, name: str):
         return self.slave._functions[name]
+
+    def c_plan(self) -> dict:
+        """Addresses of the bound buffers and of the per-step FMI functions (for the master's
+        C loop, which calls the same functions on the same buffers as the methods below)."""
+        addr = lambda obj: ctypes.addressof(obj)
+        fn = lambda f: ctypes.cast(f, ctypes.c_void_p).value
+        return {"component": self.slave.component,
+                "set_real": fn(self._set_real), "get_real": fn(self._get_real),
+                "get_integer": fn(self._get_integer), "do_step": fn(self._do_step),
+                "in_vr": addr(self._in_vr), "in_val": addr(self._in_val), "n_in": self._n_in,
+                "out_vr": addr(self._out_vr), "out_val": addr(self._out_val), "n_out": self._n_out,
+                "int_vr": addr(self._int_vr), "int_val": addr(self._int_val), "n_int": self._n_int,
+                "rec_src": self._rec_src}
 
     def _check(self, function: str, status: int) -> None:
         if status > 1:      # discard, error, fatal

@@ -15,13 +15,49 @@ step, i.e. U computed at step k acts on the plant over step k+1.
 """
 from __future__ import annotations
 
+import ctypes
 import sys
 import time as _time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
-from .fmi_host import Component, FmiCallError, SystemStructureError
+from .fmi_host import _STATUS, Component, FmiCallError, SystemStructureError
+
+LOOPS = ("auto", "c", "python")
+
+
+class _CComp(ctypes.Structure):
+    """One component for the C loop (orchestrator/master_kernel.c, struct Comp)."""
+    _fields_ = [(n, t) for n, t in (
+        ("component", ctypes.c_void_p), ("set_real", ctypes.c_void_p),
+        ("get_real", ctypes.c_void_p), ("get_integer", ctypes.c_void_p),
+        ("do_step", ctypes.c_void_p), ("in_vr", ctypes.c_void_p), ("in_val", ctypes.c_void_p),
+        ("n_in", ctypes.c_long), ("in_comp", ctypes.c_void_p), ("in_index", ctypes.c_void_p),
+        ("out_vr", ctypes.c_void_p), ("out_val", ctypes.c_void_p), ("n_out", ctypes.c_long),
+        ("int_vr", ctypes.c_void_p), ("int_val", ctypes.c_void_p), ("n_int", ctypes.c_long),
+        ("rec_src", ctypes.c_void_p), ("n_rec", ctypes.c_long), ("data", ctypes.c_void_p))]
+
+
+_C_FUNCTIONS = ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal", "fmi2GetInteger")
+_KERNEL: list = []
+
+
+def c_loop():
+    """The compiled inner loop (``amd_master_steps``), or None without a C compiler."""
+    if not _KERNEL:
+        from . import build
+        lib = build.compile_cached(Path(__file__).with_name("master_kernel.c"), "amd_master")
+        f = None
+        if lib is not None:
+            f = ctypes.CDLL(str(lib)).amd_master_steps
+            f.restype = ctypes.c_long
+            f.argtypes = [ctypes.c_void_p, ctypes.c_long, ctypes.c_void_p, ctypes.c_long,
+                          ctypes.c_long, ctypes.c_long, ctypes.c_double, ctypes.c_int,
+                          ctypes.c_void_p, ctypes.c_long, ctypes.c_void_p]
+        _KERNEL.append(f)
+    return _KERNEL[0]
 
 
 class MasterError(RuntimeError):
@@ -61,10 +97,14 @@ class Master:
                  external: dict[str, np.ndarray] | None = None,
                  record: dict[str, list[str]] | None = None,
                  unconnected_ok: set[str] | frozenset = frozenset(),
-                 scheme: str = "gauss-seidel"):
+                 scheme: str = "gauss-seidel", loop: str = "auto"):
         if scheme not in ("gauss-seidel", "jacobi"):
             raise SystemStructureError(f"scheme {scheme!r}: expected gauss-seidel or jacobi")
+        if loop not in LOOPS:
+            raise SystemStructureError(f"loop {loop!r}: expected one of {', '.join(LOOPS)}")
         self.scheme = scheme
+        #: auto: the compiled loop if a C compiler is there, else the Python loop (same results)
+        self.loop = loop
         self.components = components
         self.index = {c.name: i for i, c in enumerate(components)}
         if len(self.index) != len(components):
@@ -109,6 +149,34 @@ class Master:
         self.record = needed_out
         self._sources = sources
         self.external = {k: v[1] for k, v in sources.items() if v[0] == "ext"}
+
+    def _c_plan(self, comps: list[Component], data: dict, n_steps: int) -> dict:
+        """The C loop's description of every component (arrays kept alive in the result)."""
+        keep, structs = [], (_CComp * len(comps))()
+        ext_keys = [key for key, src in self._sources.items() if src[0] == "ext"]
+        ext = np.ascontiguousarray(np.column_stack(
+            [self._sources[key][1][:n_steps] for key in ext_keys]) if ext_keys
+            else np.zeros((n_steps, 1)))
+        keep.append(ext)
+        for ci, c in enumerate(comps):
+            keys = [key for key in self._sources if key.startswith(c.name + ".")]
+            in_comp = np.array([-1 if self._sources[key][0] == "ext" else self.index[self._sources[key][1]]
+                                for key in keys], dtype=np.int64)
+            in_index = np.array([ext_keys.index(key) if self._sources[key][0] == "ext" else
+                                 self.record[self._sources[key][1]].index(self._sources[key][2])
+                                 for key in keys], dtype=np.int64)
+            p = c.c_plan()
+            rec_src = np.ascontiguousarray(p.pop("rec_src"))
+            keep += [in_comp, in_index, rec_src]
+            s = structs[ci]
+            for name, value in p.items():
+                setattr(s, name, value)
+            s.in_comp, s.in_index = in_comp.ctypes.data, in_index.ctypes.data
+            s.rec_src, s.n_rec = rec_src.ctypes.data, len(rec_src)
+            d = data[c.name]
+            assert d.flags.c_contiguous and d.dtype == np.float64
+            s.data = d.ctypes.data
+        return {"comps": structs, "ext_ptr": ext.ctypes.data, "n_ext": ext.shape[1], "keep": keep}
 
     def run(self, start_values: dict[str, dict], step: float, n_steps: int,
             progress: bool = False, label: str = "", monitor=None, monitor_every: int = 100,
@@ -157,13 +225,49 @@ class Master:
         jacobi = self.scheme == "jacobi"
         prev = [o.copy() for o in out_bufs]
         step_times = np.zeros((len(comps), n_steps))     # wall time of each doStep
+        kernel = None if self.loop == "python" else c_loop()
+        if kernel is None and self.loop == "c":
+            raise SystemStructureError("loop 'c': no C compiler to build the master's loop "
+                                       "(AMD_COSIM_CC, gcc, cc)")
+        self.loop_used = "c" if kernel is not None else "python"
         clock = _time.perf_counter
         wall0 = _time.perf_counter()
         k = 0
         stopped = None
         report_every = max(1, n_steps // 20)
         try:
-            for k in range(n_steps):
+            if kernel is not None:
+                plan = self._c_plan(comps, data, n_steps)
+                failed = (ctypes.c_long * 3)()
+                chunk = (monitor_every if monitor is not None
+                         else report_every if progress else n_steps)
+                k = 0
+                while k < n_steps:
+                    k1 = min(n_steps, k + chunk)
+                    done = kernel(ctypes.addressof(plan["comps"]), len(comps), plan["ext_ptr"],
+                                  plan["n_ext"], k, k1, step, int(jacobi),
+                                  step_times.ctypes.data, n_steps, ctypes.addressof(failed))
+                    for c in comps:
+                        c._time = (done if done < k1 else k1 - 1) * step
+                    if done < k1:
+                        k = done
+                        c = comps[failed[0]]
+                        status = _STATUS[failed[2]] if 0 <= failed[2] < 6 else str(failed[2])
+                        raise FmiCallError(c.name, _C_FUNCTIONS[failed[1]], done * step, status,
+                                           list(c.log))
+                    k = k1
+                    if monitor is not None and k % monitor_every == 0:
+                        reason = monitor(k, data)
+                        if reason:
+                            stopped = (k, reason)
+                            break
+                    if progress and k // report_every != (k - chunk) // report_every:
+                        print(f"\r  {label} {100 * k / n_steps:5.1f} %  t = {k * step:7.2f} s",
+                              end="", file=sys.stderr, flush=True)
+                for ci, c in enumerate(comps):   # the bound views hold the last values, as
+                    if len(out_bufs[ci]):       # after the Python loop
+                        out_bufs[ci][:] = data[c.name][k]
+            for k in (range(n_steps) if kernel is None else ()):
                 t = k * step
                 if jacobi:
                     for ci in range(len(comps)):
@@ -190,7 +294,8 @@ class Master:
                     print(f"\r  {label} {100 * (k + 1) / n_steps:5.1f} %  t = {(k + 1) * step:7.2f} s",
                           end="", file=sys.stderr, flush=True)
             else:
-                k = n_steps
+                if kernel is None:
+                    k = n_steps
         except FmiCallError as exc:
             partial = Results(times[:k + 1], {n: d[:k + 1] for n, d in data.items()},
                               self.record, _time.perf_counter() - wall0, k,

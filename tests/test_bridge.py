@@ -343,3 +343,54 @@ def test_without_a_compiler_the_build_falls_back_to_pythonfmu(tmp_path, capfd):
     rec = elcentro_peer().scaled_to(4.9)
     assert o[0] == pytest.approx(float(np.interp(0.001, rec.time, rec.acceleration)), rel=1e-12)
     c.free()            # a no-op for pythonfmu's library (its exit problem)
+
+
+@pytest.mark.parametrize("scheme", ["gauss-seidel", "jacobi"])
+def test_the_masters_c_loop_equals_its_python_loop(fmu_dir, scheme):
+    """The compiled inner loop of the master does what the Python loop does: bit for bit,
+    through the three FMUs of the paper's system."""
+    from amd_cosim.master import Master, c_loop
+    from amd_cosim.ssp import read_ssd
+    from amd_cosim.system import system_for
+    if c_loop() is None:
+        pytest.skip("no C compiler")
+    desc = read_ssd()
+    sysdef = system_for("amd", desc, ground_motion_fmu=True)
+    runs = {}
+    for loop in ("python", "c"):
+        comps = [Component(fmu_dir / f"{fmu}.fmu", f"{inst}") for inst, fmu in sysdef.instances]
+        m = Master(comps, sysdef.connections, record=sysdef.record,
+                   unconnected_ok=sysdef.left_at_start, scheme=scheme, loop=loop)
+        sv = {c.name: dict(desc.component(c.name).parameters) for c in comps}
+        sv["estimator"]["measurement_timing"] = "end" if scheme == "gauss-seidel" else "start"
+        runs[loop] = m.run(sv, 0.001, 300, monitor=lambda k, d: None, monitor_every=100)
+        assert m.loop_used == loop
+        for c in comps:
+            c.free()
+    a, b = runs["python"], runs["c"]
+    assert a.steps_done == b.steps_done == 300
+    for name in a.data:
+        np.testing.assert_array_equal(a.data[name], b.data[name])
+    assert np.max(np.abs(a["plant.interstory_drift_1"])) > 1e-4
+
+
+def test_the_c_loop_stops_at_a_failing_step_like_the_python_loop(fmu_dir, elcentro_490):
+    from amd_cosim.master import Master, MasterError, c_loop
+    from amd_cosim.system import PLANT_RECORD
+    if c_loop() is None:
+        pytest.skip("no C compiler")
+    a_g = elcentro_490[:300].copy()
+    a_g[200] = np.nan
+    errors = {}
+    for loop in ("python", "c"):
+        plant = Component(fmu_dir / "plant.fmu", "plant")
+        m = Master([plant], [], external={"plant.a_g": a_g}, record={"plant": PLANT_RECORD},
+                   unconnected_ok={"plant.U"}, loop=loop)
+        with pytest.raises(MasterError) as err:
+            m.run({"plant": {"configuration": "tmd"}}, 0.001, 300)
+        errors[loop] = err.value
+        plant.free()
+    a, b = errors["python"], errors["c"]
+    assert "fmi2DoStep returned discard at t = 0.2 s" in str(b) and "non-finite input" in str(b)
+    assert a.partial.steps_done == b.partial.steps_done == 200
+    np.testing.assert_array_equal(a.partial.data["plant"], b.partial.data["plant"])
