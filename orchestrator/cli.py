@@ -64,9 +64,10 @@ def cmd_run(args) -> int:
           f"scaled to {scenario.pga:g} m/s2, {scenario.duration:g} s at {1 / scenario.step:g} Hz",
           file=sys.stderr)
     metrics = run_scenario(scenario, strategies, out, Path(args.fmus), progress=not args.quiet,
-                           figures=not args.no_figures)
+                           figures=not args.no_figures, csv=args.csv)
     print_summary(metrics)
-    print(f"results written to {out}/ ({', '.join(s + '.csv' for s in strategies)}, "
+    files = [s + ext for s in strategies for ext in ((".h5", ".csv") if args.csv else (".h5",))]
+    print(f"results written to {out}/ ({', '.join(files)}, "
           "metrics.json, report.md, figures)")
     return 0
 
@@ -189,6 +190,8 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--stroke-limit", type=float, default=None, help="damper stroke limit (m)")
     p.add_argument("--observer", default="modified", choices=["modified", "acceleration"],
                    help="estimator in the amd loop (default: the paper's modified UKF)")
+    p.add_argument("--csv", action="store_true",
+                   help="also write <strategy>.csv next to <strategy>.h5 (HDF5, the default)")
     p.add_argument("--noise", type=float, default=0.05,
                    help="sensor-noise RMS in m/s2 (plant, and assumed by the estimator)")
     p.add_argument("--set", action="append", metavar="NAME=VALUE",

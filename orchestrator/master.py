@@ -315,7 +315,9 @@ class Master:
                 c.terminate()
         done = n_steps if stopped is None else stopped[0]
         extra = {"step_time_s": {c.name: step_times[i, :done] for i, c in enumerate(comps)},
-                 "final": final_values}
+                 "final": final_values, "loop": self.loop_used,
+                 "units": {f"{c.name}.{n}": c.variable(n).unit or "" for c in comps
+                           for n in self.record[c.name]}}
         if stopped is not None:
             extra["stopped"] = {"step": stopped[0], "time_s": stopped[0] * step, "reason": stopped[1]}
         return Results(times[:done + 1], {n: d[:done + 1] for n, d in data.items()}, self.record,

@@ -16,6 +16,7 @@ from . import build
 from .fmi_host import Component, SystemStructureError
 from .master import Master, MasterError, Results
 from .records import GroundMotion
+from .results_io import write_results
 from .system import (STRATEGY_CONFIGURATION, bindings, signals,
                      system_for)
 
@@ -250,15 +251,6 @@ def run_strategy(fmus: dict, scenario: Scenario, strategy: str, a_g: np.ndarray,
                       monitor=divergence_monitor(master.record["plant"]), final=sysdef.final)
 
 
-def write_csv(path: Path, res: Results) -> None:
-    cols, header = [res.time], ["time"]
-    for inst, names in res.names.items():
-        cols.append(res.data[inst])
-        header += [f"{inst}.{n}" for n in names]
-    np.savetxt(path, np.column_stack(cols), delimiter=",", header=",".join(header),
-               comments="", fmt="%.10g")
-
-
 def table3(runs: dict, amd: str = "amd") -> list[dict] | None:
     if not all(s in runs and "peak_drift_m" in runs[s] for s in ("none", "tmd", amd)):
         return None
@@ -295,8 +287,9 @@ def gain_diagnosis(scenario: Scenario, fmus: dict) -> dict:
 
 def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path,
                  fmu_dir: Path = build.DEFAULT_OUT, progress: bool = True,
-                 figures: bool = True) -> dict:
-    """Run each strategy, write ``<strategy>.csv``, ``metrics.json``, figures, ``report.md``."""
+                 figures: bool = True, csv: bool = False) -> dict:
+    """Run each strategy, write ``<strategy>.h5`` (and ``.csv`` if ``csv``), ``metrics.json``,
+    figures, ``report.md``."""
     for s in strategies:
         if s not in STRATEGIES:
             raise SystemStructureError(
@@ -348,12 +341,12 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path,
             res = run_strategy(fmus, scenario, strategy, a_g, summary["parameters"], progress,
                                allow_unstable=allow, wiring=wiring)
         except MasterError as exc:
-            write_csv(out_dir / f"{strategy}.csv", exc.partial)
+            write_results(out_dir, strategy, exc.partial, csv)
             metrics["runs"][strategy] = {"failed": str(exc), "steps": exc.partial.steps_done}
             (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
             raise
         results[strategy] = res
-        write_csv(out_dir / f"{strategy}.csv", res)
+        write_results(out_dir, strategy, res, csv)
         metrics["runs"][strategy] = strategy_metrics(res, strategy, scenario.step)
         (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
     for amd, key in (("amd", "table3"), ("amd-oracle", "table3_oracle")):

@@ -28,7 +28,7 @@ def check_metrics(m, strategies, energy_tolerance):
 
 def test_run_short(tmp_path, fmu_dir):
     p = run("run", "--duration", "5", "--out", str(tmp_path / "r"), "--fmus", str(fmu_dir),
-            "--quiet", "--set", "noise_rms=0.0")
+            "--quiet", "--set", "noise_rms=0.0", "--csv")
     assert p.returncode == 0, p.stderr
     m = json.loads((tmp_path / "r" / "metrics.json").read_text())
     # 5 s: the energy balance closes to 7-9e-11 of the input (RK4 on the augmented state,
@@ -37,6 +37,16 @@ def test_run_short(tmp_path, fmu_dir):
     header = (tmp_path / "r" / "tmd.csv").read_text().splitlines()[0].split(",")
     data = np.loadtxt(tmp_path / "r" / "tmd.csv", delimiter=",", skiprows=1)
     assert len(data) == 5001 and "plant.interstory_drift_1" in header
+    assert "controller.U" in (tmp_path / "r" / "amd.csv").read_text().splitlines()[0]
+    # the HDF5 file (the default) holds the same series, at full precision
+    import h5py
+    with h5py.File(tmp_path / "r" / "tmd.h5", "r") as f:
+        drift = f["plant/interstory_drift_1"][()]
+        assert f["plant/interstory_drift_1"].attrs["unit"] == "m"
+        np.testing.assert_array_equal(f["time"][()], np.arange(5001) * 0.001)
+    np.testing.assert_allclose(drift, data[:, header.index("plant.interstory_drift_1")],
+                               rtol=1e-9, atol=1e-15)
+    assert np.max(np.abs(drift)) == pytest.approx(max(m["runs"]["tmd"]["peak_drift_m"][0], 0), rel=1e-12)
     assert "controller.U" in (tmp_path / "r" / "amd.csv").read_text().splitlines()[0]
     assert "natural frequencies" in p.stdout
 
