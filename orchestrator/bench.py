@@ -41,6 +41,7 @@ def run_bench(record: str = "elcentro", duration: float = 100.0, step: float = 0
                    "p99_us": float(np.percentile(v, 99) * 1e6), "total_s": float(np.sum(v))}
                for k, v in res.extra["step_time_s"].items()}
     stepping = sum(v["total_s"] for v in per_fmu.values())
+    master_own_us = (res.wall_s - stepping) / sc.n_steps * 1e6
     report = {
         "duration_s": duration, "steps": sc.n_steps, "observer": observer,
         "fmu_loop": {"wall_s": fmu_wall, "master_loop_s": res.wall_s,
@@ -49,6 +50,8 @@ def run_bench(record: str = "elcentro", duration: float = 100.0, step: float = 0
         "fmi_cost_ratio": res.wall_s / core_wall,
         "per_fmu_do_step": per_fmu,
         "exchange_and_recording_s": res.wall_s - stepping,
+        "master_own_us_per_step": master_own_us,
+        "master_loop": res.extra.get("loop"),
     }
     print(f"full loop through the FMUs ({duration:g} s at {1 / step:g} Hz, {observer} UKF): "
           f"{res.wall_s:.2f} s (real-time factor {duration / res.wall_s:.1f}); "
@@ -59,7 +62,9 @@ def run_bench(record: str = "elcentro", duration: float = 100.0, step: float = 0
     for k, v in per_fmu.items():
         print(f"  {k:<11} doStep median {v['median_us']:7.1f} us, mean {v['mean_us']:7.1f} us, "
               f"p99 {v['p99_us']:7.1f} us, total {v['total_s']:.2f} s", file=out)
-    print(f"  setting inputs, reading and recording outputs: {res.wall_s - stepping:.2f} s", file=out)
+    print(f"  setting inputs, reading and recording outputs: {res.wall_s - stepping:.2f} s "
+          f"({master_own_us:.2f} us per step for {len(per_fmu)} FMUs, the master's "
+          f"{res.extra.get('loop')} loop)", file=out)
     return report
 
 

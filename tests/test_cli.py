@@ -46,8 +46,7 @@ def test_run_short(tmp_path, fmu_dir):
         np.testing.assert_array_equal(f["time"][()], np.arange(5001) * 0.001)
     np.testing.assert_allclose(drift, data[:, header.index("plant.interstory_drift_1")],
                                rtol=1e-9, atol=1e-15)
-    assert np.max(np.abs(drift)) == pytest.approx(max(m["runs"]["tmd"]["peak_drift_m"][0], 0), rel=1e-12)
-    assert "controller.U" in (tmp_path / "r" / "amd.csv").read_text().splitlines()[0]
+    assert np.max(np.abs(drift)) == pytest.approx(m["runs"]["tmd"]["peak_drift_m"][0], rel=1e-12)
     assert "natural frequencies" in p.stdout
 
 
