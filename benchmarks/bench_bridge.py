@@ -5,8 +5,9 @@
 For the plant, estimator and controller FMUs, a C host (benchmarks/bench_fmi_calls.c,
 built here with gcc) times fmi2SetReal of every input, fmi2GetReal of the outputs the
 closed loop records, and fmi2DoStep. A child Python process times the same doStep's
-Python work alone (the slave's _Bridge.do_step, called directly: inputs copied in,
-the model stepped, outputs published). The bridge's cost per doStep is the difference.
+Python side called directly (_Bridge.do_step: inputs copied in, the model stepped,
+outputs published) and the slave's do_step alone (the model's Python work). The
+bridge's cost per doStep is fmi2DoStep minus the slave's work.
 Figures are medians of batch means; say how loaded the machine was when quoting them.
 """
 import argparse
@@ -42,7 +43,15 @@ for b in range(50):
         assert bridge.do_step(k * 1e-3, 1e-3) == 0
         k += 1
     means.append((time.perf_counter() - t0) / batch)
-print(json.dumps({"python_do_step_us": statistics.median(means) * 1e6}))
+slave, alone = bridge._slave, []
+for b in range(50):
+    t0 = time.perf_counter()
+    for _ in range(batch):
+        assert slave.do_step(k * 1e-3, 1e-3)
+        k += 1
+    alone.append((time.perf_counter() - t0) / batch)
+print(json.dumps({"python_do_step_us": statistics.median(means) * 1e6,
+                  "slave_do_step_us": statistics.median(alone) * 1e6}))
 '''
 
 
@@ -80,12 +89,15 @@ def main():
                                 src.module, src.fmi_module, str(c["steps"])],
                                capture_output=True, text=True, check=True, env=env)
             c.update(json.loads(p.stdout))
-            c["bridge_per_do_step_us"] = c["do_step_us"] - c["python_do_step_us"]
+            c["c_side_per_do_step_us"] = c["do_step_us"] - c["python_do_step_us"]
+            c["bridge_per_do_step_us"] = c["do_step_us"] - c["slave_do_step_us"]
             rows[name] = c
             print(f"{name:<11} fmi2SetReal ({c['n_in']:>2} inputs) {c['set_real_ns']:6.1f} ns, "
                   f"fmi2GetReal ({c['n_out']:>2} outputs) {c['get_real_ns']:6.1f} ns, "
-                  f"fmi2DoStep {c['do_step_us']:7.2f} us of which Python {c['python_do_step_us']:7.2f} us: "
-                  f"bridge {c['bridge_per_do_step_us']:5.2f} us")
+                  f"fmi2DoStep {c['do_step_us']:7.2f} us, the slave's do_step alone "
+                  f"{c['slave_do_step_us']:7.2f} us: bridge {c['bridge_per_do_step_us']:5.2f} us "
+                  f"(C side {c['c_side_per_do_step_us']:5.2f} us, inputs in and outputs out "
+                  f"{c['python_do_step_us'] - c['slave_do_step_us']:5.2f} us)")
     print(json.dumps(rows))
 
 

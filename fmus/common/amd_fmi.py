@@ -392,6 +392,8 @@ class _Bridge:
         start = 0
         for attr, group in grouped.items():
             idx = np.array([slave._sources[v.name][1] for v in group], dtype=np.intp)
+            if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+                idx = slice(int(idx[0]), int(idx[0]) + len(idx))     # a plain slice copy
             self._groups_spec.append((attr, idx, start, start + len(group)))
             start += len(group)
         self._others = [(start + j, v.getter) for j, v in enumerate(others)]
@@ -437,7 +439,10 @@ class _Bridge:
     def _publish(self) -> None:
         slave = self._slave
         for attr, idx, view in self._groups:
-            np.take(getattr(slave, attr), idx, out=view)
+            if type(idx) is slice:
+                view[:] = getattr(slave, attr)[idx]
+            else:
+                np.take(getattr(slave, attr), idx, out=view)
         out = self._out
         for j, getter in self._others:
             out[j] = getter()
@@ -459,8 +464,19 @@ class _Bridge:
 
     # -- the FMI entry points ----------------------------------------------------------
     def do_step(self, t: float, h: float) -> int:
-        return self._guarded("fmi2DoStep",
-                             lambda: _OK if self._slave.do_step(t, h) else _DISCARD)
+        # the hot path: _guarded's steps, inlined
+        try:
+            if self._input_plain:
+                self._slave.__dict__.update(zip(self._input_names, self._in.tolist()))
+            else:
+                self._buffer_to_inputs()
+            ok = self._slave.do_step(t, h)
+            self._publish()
+            return _OK if ok else _DISCARD
+        except Exception as exc:
+            self._emit(_ERROR, "logStatusError",
+                       f"{self._kwargs['instance_name']}: fmi2DoStep: {type(exc).__name__}: {exc}")
+            return _ERROR
 
     def _run(self, function: str, method: str, *args, publish: bool = True) -> int:
         def call():
