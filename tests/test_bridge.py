@@ -394,3 +394,20 @@ def test_the_c_loop_stops_at_a_failing_step_like_the_python_loop(fmu_dir, elcent
     assert "fmi2DoStep returned discard at t = 0.2 s" in str(b) and "non-finite input" in str(b)
     assert a.partial.steps_done == b.partial.steps_done == 200
     np.testing.assert_array_equal(a.partial.data["plant"], b.partial.data["plant"])
+
+
+@needs_gcc
+def test_the_readme_bridge_benchmark_runs(tmp_path):
+    """`python benchmarks/bench_bridge.py` as the README shows it (from the repository root);
+    a benchmark: only its output's shape is checked, never a time."""
+    repo = Path(__file__).resolve().parents[1]
+    p = subprocess.run("python benchmarks/bench_bridge.py", shell=True, cwd=repo,
+                       capture_output=True, text=True, timeout=1200,
+                       env=dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}"
+                                                 f"{os.environ.get('PATH', '')}"))
+    assert p.returncode == 0, p.stderr[-3000:]
+    rows = json.loads(p.stdout.strip().splitlines()[-1])
+    assert set(rows) == {"plant", "estimator", "controller"}
+    for r in rows.values():
+        for key in ("set_real_ns", "get_real_ns", "do_step_us", "slave_do_step_us"):
+            assert np.isfinite(r[key]) and r[key] > 0, key
