@@ -14,7 +14,7 @@ The linux64 binary is amd-cosim's own FMI export library (fmus/bridge/amd_fmi2.c
 compiled here with the system's C compiler ($AMD_COSIM_CC, else gcc or cc) and packed
 in place of pythonfmu's, with ``resources/amd_bridge.cfg`` recording where the FMU finds
 Python (docs/interoperability.md). Without a compiler the build says so and keeps
-pythonfmu's library. The win64 binary stays pythonfmu's (no cross-compiler here).
+pythonfmu's library. The win64 binary stays pythonfmu's (docs/interoperability.md).
 """
 from __future__ import annotations
 
