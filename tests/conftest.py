@@ -42,19 +42,12 @@ def paper_model():
     return PlantModel.build(configuration="tmd")
 
 
-#: the known upstream crash (README, "Known upstream problem"): pythonfmu 0.7's export
-#: library corrupts the heap when a process that freed an instance exits (SIGABRT)
-PYTHONFMU_ABORT = "pythonfmu 0.7 abort at exit (issue 12)"
-
-
 def expect_clean_exit(proc, what: str) -> None:
     """Call after the results of ``proc`` (a finished subprocess) have been checked.
 
-    Exit 0 passes; the known pythonfmu 0.7 abort (SIGABRT: -6, or 134 through a shell)
-    is an expected failure, never a pass; any other exit fails the test."""
+    Exit 0 passes; anything else fails the test, an abort at exit included (amd-cosim's
+    export library survives freeing and exit: the pythonfmu 0.7 abort of issue 12 is gone)."""
     if proc.returncode == 0:
         return
-    if proc.returncode in (-6, 134):
-        pytest.xfail(f"{PYTHONFMU_ABORT}: {what} exited {proc.returncode}")
     pytest.fail(f"{what} exited {proc.returncode}: {(proc.stdout or '')[-1000:]}"
                 f"{(proc.stderr or '')[-2000:]}")

@@ -93,7 +93,7 @@ def test_cli_limits_reach_the_controller(tmp_path, fmu_dir):
     out = tmp_path / "r"
     p = run_cli("run", "--duration", "6", "--strategies", "amd-oracle", "--force-limit", "3e5",
                 "--stroke-limit", "0.4", "--out", str(out), "--fmus", str(fmu_dir), "--quiet",
-                "--no-figures", "--noise", "0.01")
+                "--no-figures", "--noise", "0.01", "--csv")
     assert p.returncode == 0, p.stderr
     m = json.loads((out / "metrics.json").read_text())
     r = m["runs"]["amd-oracle"]
@@ -122,7 +122,7 @@ def test_cli_refuses_bad_limits(tmp_path, fmu_dir, option, value):
     name = option[2:].replace("-", "_")
     assert p.returncode == 2 and "Traceback" not in p.stderr
     assert f"{name} = {float(value)!r}: must be > 0" in p.stderr
-    assert not (out / "amd.csv").exists()
+    assert not (out / "amd.h5").exists()
 
 
 @pytest.mark.xfail(reason="run checks --force-limit/--stroke-limit only in the controller FMU, "
@@ -134,7 +134,7 @@ def test_cli_refuses_bad_limits_before_any_work(tmp_path, fmu_dir):
                 "--fmus", str(fmu_dir), "--quiet", "--no-figures")
     assert p.returncode == 2 and "--force-limit" in p.stderr
     assert len(p.stderr.strip().splitlines()) == 1
-    assert not (out / "none.csv").exists()
+    assert not (out / "none.h5").exists()
 
 
 @pytest.mark.parametrize("option, value, message", [

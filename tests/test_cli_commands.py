@@ -119,7 +119,7 @@ def test_run_error_paths(tmp_path, fmu_dir, shared_data, args, message):
     out = tmp_path / "r"
     p = run("run", "--duration", "1", "--out", str(out), "--fmus", str(fmu_dir), "--quiet", *args)
     one_line_error(p, message)
-    assert not (out / "none.csv").exists() and not (out / "metrics.json").exists()
+    assert not (out / "none.h5").exists() and not (out / "metrics.json").exists()
 
 
 def test_interrupt_stops_a_run_with_exit_130(tmp_path, fmu_dir):
@@ -142,9 +142,6 @@ def test_interrupt_stops_a_run_with_exit_130(tmp_path, fmu_dir):
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=120)
     stderr = seen + stderr
-    if proc.returncode in (-6, 134):
-        from conftest import PYTHONFMU_ABORT
-        pytest.xfail(f"{PYTHONFMU_ABORT}: interrupted run exited {proc.returncode}")
     assert proc.returncode == 130, stderr
     assert "amd-cosim: interrupted" in stderr and "Traceback" not in stderr
     assert not (out / "metrics.json").exists()       # the run did not complete

@@ -62,7 +62,7 @@ def test_the_loop_through_fmus_equals_the_loop_on_the_cores(fmu_dir, elcentro_49
 
 def test_run_reports_table3_force_and_divergence(tmp_path, fmu_dir):
     p = subprocess.run([EXE, "run", "--duration", "4", "--out", str(tmp_path / "r"), "--fmus",
-                        str(fmu_dir), "--quiet", "--gains", "paper"],
+                        str(fmu_dir), "--quiet", "--gains", "paper", "--csv"],
                        capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr
     m = json.loads((tmp_path / "r" / "metrics.json").read_text())
@@ -101,7 +101,7 @@ def test_run_reports_table3_force_and_divergence(tmp_path, fmu_dir):
 def test_paper_run_three_fmus_default_gains(tmp_path, fmu_dir):
     """The main job: none, tmd, amd through the FMUs, 100 s at 1 kHz, El Centro at 490 Gal."""
     p = subprocess.run([EXE, "run", "--out", str(tmp_path / "r"), "--fmus", str(fmu_dir),
-                        "--quiet", "--strategies", "none,tmd,amd,amd-oracle"],
+                        "--quiet", "--strategies", "none,tmd,amd,amd-oracle", "--csv"],
                        capture_output=True, text=True, timeout=3600)
     assert p.returncode == 0, p.stderr
     print(p.stdout)

@@ -69,7 +69,7 @@ def test_none_and_tmd_runs_against_a_second_integrator(tmp_path, fmu_dir, shared
     monkeypatch.setenv("AMD_COSIM_DATA", str(shared_data))
     out = tmp_path / record
     p = subprocess.run([EXE, "run", "--record", record, "--strategies", "none,tmd", "--out",
-                        str(out), "--fmus", str(fmu_dir), "--quiet", "--no-figures"],
+                        str(out), "--fmus", str(fmu_dir), "--quiet", "--no-figures", "--csv"],
                        capture_output=True, text=True, timeout=1800)
     assert p.returncode == 0, p.stderr
     m = json.loads((out / "metrics.json").read_text())

@@ -115,6 +115,9 @@ static struct {
     void (*ErrNormalize)(PyObject **, PyObject **, PyObject **);
     void (*ErrClear)(void);
     int (*RunSimpleString)(const char *);
+    int (*ErrExceptionMatches)(PyObject *);
+    void (*ErrSetInterrupt)(void);
+    PyObject **KeyboardInterrupt;
     PyObject *None;
 } py;
 
@@ -235,6 +238,9 @@ static int resolve(void *lib) {
     R(ErrNormalize, "PyErr_NormalizeException");
     R(ErrClear, "PyErr_Clear");
     R(RunSimpleString, "PyRun_SimpleString");
+    R(ErrExceptionMatches, "PyErr_ExceptionMatches");
+    R(ErrSetInterrupt, "PyErr_SetInterrupt");
+    py.KeyboardInterrupt = (PyObject **)sym(lib, "PyExc_KeyboardInterrupt", 1);
     py.None = (PyObject *)sym(lib, "_Py_NoneStruct", 1);
 #undef R
     *(void **)&py.SetPythonHome = sym(lib, "Py_SetPythonHome", 0);
@@ -374,6 +380,14 @@ static void exception_text(char *out, size_t size) {
 
 /* Status of a Python result (an int status, or None for OK); steals the reference. */
 static fmi2Status status_of(Instance *c, const char *function, PyObject *result) {
+    if (result == NULL && py.ErrExceptionMatches(*py.KeyboardInterrupt)) {
+        /* Ctrl-C in a Python host, taken by the slave's code: hand it back to the host,
+         * which raises KeyboardInterrupt as soon as the call returns to its Python code */
+        py.ErrClear();
+        py.ErrSetInterrupt();
+        log_msg(c, fmi2Error, "logStatusError", "%s: %s interrupted", c->name, function);
+        return fmi2Error;
+    }
     if (result == NULL) {
         char text[2048];
         exception_text(text, sizeof text);
