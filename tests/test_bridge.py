@@ -19,12 +19,13 @@ import pytest
 from amd_cosim import build
 from amd_cosim.fmi_host import Component
 
-FMUS = ("plant", "estimator", "controller", "ground_motion")
+FMUS = ("plant", "estimator", "controller", "lqg", "ground_motion")
 FMPY = str(Path(sys.executable).parent / "fmpy")
 # (output checked, input fed, input value) per FMU for the C host
 C_HOST_PORTS = {"plant": ("interstory_drift_1", "a_g", 1.0),
                 "estimator": ("est_displacement_1", "measured_acceleration_1", 0.5),
                 "controller": ("U", "est_displacement_3", 0.01),
+                "lqg": ("U", "measured_acceleration_1", 0.5),
                 "ground_motion": ("a_g", None, 0.0)}
 
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is not installed")

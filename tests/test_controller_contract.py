@@ -89,7 +89,7 @@ def run(*args, cwd=None):
 def test_a_third_party_velocity_feedback_fmu_runs_in_the_loop(tmp_path, fmu_dir, third_party):
     out = tmp_path / "r"
     p = run("run", "--controller", str(third_party["velocity"]), "--strategies", "none,tmd,amd",
-            "--duration", "3", "--fmus", str(fmu_dir), "--out", str(out), "--quiet", "--no-figures")
+            "--duration", "3", "--fmus", str(fmu_dir), "--out", str(out), "--quiet", "--no-figures", "--csv")
     assert p.returncode == 0, p.stderr
     m = json.loads((out / "metrics.json").read_text())
     assert m["scenario"]["controller"] == "VelocityFeedback.fmu"
@@ -110,7 +110,7 @@ def test_the_estimator_is_left_out_when_the_controller_takes_none_of_its_outputs
         tmp_path, fmu_dir, third_party):
     out = tmp_path / "r"
     p = run("run", "--controller", str(third_party["acceleration"]), "--strategies", "amd",
-            "--duration", "1", "--fmus", str(fmu_dir), "--out", str(out), "--quiet", "--no-figures")
+            "--duration", "1", "--fmus", str(fmu_dir), "--out", str(out), "--quiet", "--no-figures", "--csv")
     assert p.returncode == 0, p.stderr
     with open(out / "amd.csv") as f:
         header = f.readline().strip().split(",")
