@@ -27,6 +27,6 @@ from .control import (GAIN_SETS, MRSMC, SAT_FORCE, SAT_STROKE, GainSet, Unstable
                       control_authority, effective_top_mass, zero_dynamics_eigenvalues)
 from .actuator import limit_force
 from .lqg import (LQGController, LQGDesign, LQGWeights, LinearModel, design_lqg, discretise,
-                  linear_model)
+                  kanai_tajimi, linear_model)
 
 __all__ = [n for n in dir() if not n.startswith("_")]

@@ -139,21 +139,64 @@ def linear_model(model: PlantModel) -> LinearModel:
 
 def discretise(lin: LinearModel, h: float, ground_intensity: float):
     """(A_d, B_d, Q_d): zero-order hold of U over h, and a_g as white noise of intensity S_g."""
+    return _sampled(lin.A, lin.B_u, lin.B_g, ground_intensity, h)
+
+
+def _sampled(A: np.ndarray, B_u: np.ndarray, G_w: np.ndarray, intensity: float, h: float):
+    """Zero-order hold of U over h; Q_d of the white input w (intensity S) entering through G_w."""
     from scipy.linalg import expm
-    n = N_LINEAR
+    n = A.shape[0]
     M = np.zeros((n + 1, n + 1))
-    M[:n, :n] = lin.A
-    M[:n, n] = lin.B_u
+    M[:n, :n] = A
+    M[:n, n] = B_u
     E = expm(M * h)
     A_d, B_d = E[:n, :n], E[:n, n]
     # Van Loan: expm([[-A, G S G'], [0, A']] h) = [[., F12], [0, F22]], Q_d = F22' F12
     V = np.zeros((2 * n, 2 * n))
-    V[:n, :n] = -lin.A
-    V[:n, n:] = ground_intensity * np.outer(lin.B_g, lin.B_g)
-    V[n:, n:] = lin.A.T
+    V[:n, :n] = -A
+    V[:n, n:] = intensity * np.outer(G_w, G_w)
+    V[n:, n:] = A.T
     F = expm(V * h)
     Q_d = F[n:, n:].T @ F[:n, n:]
     return A_d, B_d, 0.5 * (Q_d + Q_d.T)
+
+
+def kanai_tajimi(omega_g: float, zeta_g: float):
+    """(A_f, B_f, C_f) of the Kanai-Tajimi ground filter, state f = (x_f, dx_f).
+
+    ddx_f + 2 zeta_g omega_g dx_f + omega_g^2 x_f = -w and
+    a_g = ddx_f + w = -(2 zeta_g omega_g dx_f + omega_g^2 x_f): for w white of
+    intensity S (E[w(t) w(s)] = S delta(t - s)) the one-sided spectrum of a_g is the
+    Kanai-Tajimi one, S (omega_g^4 + 4 zeta_g^2 omega_g^2 omega^2) /
+    ((omega_g^2 - omega^2)^2 + 4 zeta_g^2 omega_g^2 omega^2) / pi, and its variance
+    S omega_g (1 + 4 zeta_g^2) / (4 zeta_g).
+    """
+    A_f = np.array([[0.0, 1.0], [-omega_g ** 2, -2.0 * zeta_g * omega_g]])
+    B_f = np.array([0.0, -1.0])
+    C_f = np.array([-omega_g ** 2, -2.0 * zeta_g * omega_g])
+    return A_f, B_f, C_f
+
+
+def design_model(lin: LinearModel, weights: "LQGWeights"):
+    """(A, B_u, G_w, C) of the model the design uses.
+
+    White a_g (``ground_filter_frequency`` = 0): the frame's 8 states, a_g = w.
+    Kanai-Tajimi a_g: the frame driven by a_g = C_f f, f the filter's 2 states
+    appended (q_a = (q, f), 10 states), w entering the filter; the accelerometers
+    see the frame only (D_g = 0), so C_a = (C, 0).
+    """
+    if weights.ground_filter_frequency == 0:
+        return lin.A, lin.B_u, lin.B_g, lin.C
+    A_f, B_f, C_f = kanai_tajimi(weights.ground_filter_frequency, weights.ground_filter_damping)
+    n = N_LINEAR
+    A = np.zeros((n + 2, n + 2))
+    A[:n, :n] = lin.A
+    A[:n, n:] = np.outer(lin.B_g, C_f)
+    A[n:, n:] = A_f
+    B_u = np.concatenate([lin.B_u, np.zeros(2)])
+    G_w = np.concatenate([np.zeros(n), B_f])
+    C = np.hstack([lin.C, np.zeros((N_MEASUREMENTS, 2))])
+    return A, B_u, G_w, C
 
 
 @dataclass(frozen=True)
@@ -167,8 +210,10 @@ class LQGWeights:
     drift_weight_3: float = 0.01376     # q_3 on (y_3 / Dy_3)^2
     velocity_weight: float = 0.0115     # q_v on (dy_i / (omega_1 Dy_i))^2
     stroke_weight: float = 1.398e-4     # q_s on (x_4 / Dy_3)^2
-    ground_intensity: float = 0.1       # S_g, m2/s3: a_g as white process noise
+    ground_intensity: float = 0.1       # S_g, m2/s3: a_g (or the Kanai-Tajimi input) white
     noise_rms: float = 0.05             # m/s2: the plant's sensor noise per sample
+    ground_filter_frequency: float = 0.0    # omega_g, rad/s: Kanai-Tajimi a_g; 0: white a_g
+    ground_filter_damping: float = 0.6      # zeta_g of the Kanai-Tajimi filter
 
     def validate(self) -> "LQGWeights":
         for name, v in asdict(self).items():
@@ -182,6 +227,12 @@ class LQGWeights:
             raise ParameterError(", ".join(names) + ": at least one must be > 0")
         if not self.ground_intensity > 0:
             raise ParameterError(f"ground_intensity = {self.ground_intensity!r}: must be > 0 (m2/s3)")
+        if not self.ground_filter_frequency >= 0:
+            raise ParameterError(f"ground_filter_frequency = {self.ground_filter_frequency!r}: "
+                                 "must be >= 0 (rad/s; 0: white a_g)")
+        if not self.ground_filter_damping > 0:
+            raise ParameterError(f"ground_filter_damping = {self.ground_filter_damping!r}: "
+                                 "must be > 0")
         if not self.noise_rms > 0:
             raise ParameterError(f"noise_rms = {self.noise_rms!r}: the Kalman filter needs "
                                  "a sensor noise > 0 (m/s2)")
@@ -202,6 +253,8 @@ class LQGDesign:
     L: np.ndarray
     regulator_poles: np.ndarray
     estimator_poles: np.ndarray
+    #: measurement matrix of the design's state (the frame's C, zeros for the ground filter)
+    C: np.ndarray
 
     @property
     def poles(self) -> np.ndarray:
@@ -231,21 +284,25 @@ def design_lqg(model: PlantModel, weights: LQGWeights, h: float) -> LQGDesign:
     if not (math.isfinite(h) and h > 0):
         raise ParameterError(f"step = {h!r}: the design step must be > 0 (s)")
     lin = linear_model(model)
-    A_d, B_d, Q_d = discretise(lin, h, weights.ground_intensity)
+    A, B_u, G_w, C = design_model(lin, weights)
+    n = A.shape[0]
+    A_d, B_d, Q_d = _sampled(A, B_u, G_w, weights.ground_intensity, h)
     W = float(np.sum(model.structure.m)) * G
-    # regulator on u = U / W (scaled so that the Riccati equation is well conditioned)
+    # regulator on u = U / W (scaled so that the Riccati equation is well conditioned);
+    # the ground filter's states are not weighted (their gains are the H2 feedforward)
     Bs = (B_d * W)[:, None]
-    Q = state_weight(model, weights) * h
+    Q = np.zeros((n, n))
+    Q[:N_LINEAR, :N_LINEAR] = state_weight(model, weights) * h
     Rr = np.array([[h]])
     P = solve_discrete_are(A_d, Bs, Q, Rr)
     Ks = np.linalg.solve(Rr + Bs.T @ P @ Bs, Bs.T @ P @ A_d)
     K = (W * Ks).ravel()
     R = np.eye(N_MEASUREMENTS) * weights.noise_rms ** 2
-    Pm = solve_discrete_are(A_d.T, lin.C.T, Q_d, R)
-    L = Pm @ lin.C.T @ np.linalg.inv(lin.C @ Pm @ lin.C.T + R)
+    Pm = solve_discrete_are(A_d.T, C.T, Q_d, R)
+    L = Pm @ C.T @ np.linalg.inv(C @ Pm @ C.T + R)
     reg = np.linalg.eigvals(A_d - np.outer(B_d, K))
-    est = np.linalg.eigvals(A_d - L @ lin.C @ A_d)
-    return LQGDesign(h, lin, A_d, B_d, Q_d, R, K, L, reg, est)
+    est = np.linalg.eigvals(A_d - L @ C @ A_d)
+    return LQGDesign(h, lin, A_d, B_d, Q_d, R, K, L, reg, est, C)
 
 
 @njit(cache=True)
@@ -297,14 +354,14 @@ class LQGController:
         self.force_limit = float(force_limit)
         self.stroke_limit = float(stroke_limit)
         self._k_a, self._c_a = float(nominal.damper.k_a), float(nominal.damper.c_a)
-        self._C = np.ascontiguousarray(d.linear.C)
+        self._C = np.ascontiguousarray(d.C)
         self._D_u = np.ascontiguousarray(d.linear.D_u)
         self._L = np.ascontiguousarray(d.L)
         self._K = np.ascontiguousarray(d.K)
         self._A_d = np.ascontiguousarray(d.A_d)
         self._B_d = np.ascontiguousarray(d.B_d)
-        self.x_pred = np.zeros(N_LINEAR)
-        self.x_filt = np.zeros(N_LINEAR)
+        self.x_pred = np.zeros(d.A_d.shape[0])     # q (and the ground filter's f)
+        self.x_filt = np.zeros(d.A_d.shape[0])
         self._innov = np.zeros(N_MEASUREMENTS)
         self.U = 0.0
         self.U_unlimited = 0.0

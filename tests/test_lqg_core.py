@@ -8,7 +8,8 @@ import pytest
 from scipy.linalg import expm, solve_discrete_lyapunov
 
 from amdcosim_physics import (RESPONSE, LQGController, LQGWeights, ParameterError, PlantModel,
-                              PlantSimulator, design_lqg, linear_model, limit_force, paper_structure)
+                              PlantSimulator, design_lqg, kanai_tajimi, linear_model, limit_force,
+                              paper_structure)
 
 H = 0.001
 
@@ -84,33 +85,55 @@ def probe_closed_loop(model, weights):
     """The closed loop's transition matrix, column by column, from the running controller
     on the core's plant (alpha = 1: linear) with no noise and no limits.
 
-    State: the plant's x_1..x_4, dx_1..dx_4, the controller's prediction (8) and its U."""
+    State: the plant's x_1..x_4, dx_1..dx_4, the controller's prediction (8, or 10 with the
+    Kanai-Tajimi filter's states) and its U."""
     ctrl = LQGController(model, weights, H)
     sim = PlantSimulator(model)
-    n = 17
+    m = len(ctrl.x_pred)
+    n = 8 + m + 1
     T = np.zeros((n, n))
     for j in range(n):
         e = np.zeros(n)
         e[j] = 1.0
         sim.x[:] = 0.0
         sim.x[:8] = e[:8]
-        ctrl.x_pred[:] = e[8:16]
-        ctrl.U = e[16] * 1e5                 # U in units of 100 kN, for conditioning
+        ctrl.x_pred[:] = e[8:8 + m]
+        ctrl.U = e[-1] * 1e5                 # U in units of 100 kN, for conditioning
         sim.step(0.0, ctrl.U, H)
         U = ctrl.step(sim.response[RESPONSE["measured_acceleration"]])
         T[:, j] = np.concatenate([sim.x[:8], ctrl.x_pred, [U / 1e5]])
     return T, ctrl.design
 
 
-@pytest.mark.parametrize("weights", [LQGWeights(), LQGWeights(drift_weight_1=1.0, drift_weight_2=1.0,
-                                                             drift_weight_3=1.0, velocity_weight=0.1,
-                                                             stroke_weight=1e-3, ground_intensity=1.0,
-                                                             noise_rms=0.02)])
+def kanai_tajimi_poles(weights):
+    """The ground filter's sampled poles, from its characteristic equation written by hand."""
+    w, z = weights.ground_filter_frequency, weights.ground_filter_damping
+    s = -z * w + 1j * w * math.sqrt(1 - z * z)
+    return np.exp(np.array([s, s.conjugate()]) * H)
+
+
+@pytest.mark.parametrize("weights", [LQGWeights(ground_filter_frequency=0.0),
+                                     LQGWeights(drift_weight_1=1.0, drift_weight_2=1.0,
+                                                drift_weight_3=1.0, velocity_weight=0.1,
+                                                stroke_weight=1e-3, ground_intensity=1.0,
+                                                noise_rms=0.02, ground_filter_frequency=0.0),
+                                     LQGWeights(ground_filter_frequency=15.6)],
+                         ids=["white", "white-2", "kanai-tajimi"])
 def test_design_poles_are_the_eigenvalues_of_the_probed_closed_loop(weights):
+    """White a_g: 16 design poles. Kanai-Tajimi: the plant has no ground filter (a_g = 0 is
+    the invariant subspace f = 0 of the design model), so the probed loop has the design's
+    poles but the filter's own two, which the regulator cannot move (uncontrollable)."""
     model = PlantModel.build(paper_structure().with_values(alpha=1.0), configuration="amd")
     T, design = probe_closed_loop(model, weights)
     eig = list(np.linalg.eigvals(T))
-    for p in design.poles:          # 16 design poles; the 17th eigenvalue (U's memory) is 0
+    poles = list(design.poles)
+    if weights.ground_filter_frequency > 0:
+        assert len(poles) == 20
+        for p in kanai_tajimi_poles(weights):
+            i = int(np.argmin(np.abs(design.regulator_poles - p)))
+            assert abs(design.regulator_poles[i] - p) < 1e-9
+            poles.remove(design.regulator_poles[i])
+    for p in poles:                 # the last eigenvalue (U's memory) is 0
         i = int(np.argmin(np.abs(np.array(eig) - p)))
         assert abs(eig[i] - p) < 1e-6, (p, eig[i])
         eig.pop(i)
@@ -123,7 +146,7 @@ def test_simulated_rms_under_white_noise_matches_the_lyapunov_solution():
     """Linear plant (alpha = 1), a_g white (held over each step), sensor noise: the RMS
     drifts of a long closed-loop run equal those of the discrete Lyapunov equation."""
     model = PlantModel.build(paper_structure().with_values(alpha=1.0), configuration="amd")
-    w = LQGWeights(noise_rms=0.05)
+    w = LQGWeights(noise_rms=0.05, ground_filter_frequency=0.0)     # the design's white a_g
     ctrl = LQGController(model, w, H)
     d = ctrl.design
     lin = d.linear
@@ -177,9 +200,38 @@ def test_limits_and_the_finite_output_guarantee():
 
 @pytest.mark.parametrize("field, value, match", [
     ("drift_weight_1", -1.0, "drift_weight_1"), ("noise_rms", 0.0, "noise_rms"),
-    ("ground_intensity", math.nan, "ground_intensity")])
+    ("ground_intensity", math.nan, "ground_intensity"),
+    ("ground_filter_frequency", -1.0, "ground_filter_frequency"),
+    ("ground_filter_damping", 0.0, "ground_filter_damping")])
 def test_bad_weights_are_refused_by_name(field, value, match):
     with pytest.raises(ParameterError, match=match):
         design_lqg(PlantModel.build(configuration="amd"), LQGWeights(**{field: value}), H)
     with pytest.raises(ParameterError, match="step"):
         design_lqg(PlantModel.build(configuration="amd"), LQGWeights(), 0.0)
+
+
+def test_kanai_tajimi_filter_has_the_textbook_spectrum_and_variance():
+    """C_f (j w - A_f)^-1 B_f against the Kanai-Tajimi spectrum written by hand, and the
+    stationary variance (Lyapunov) against S omega_g (1 + 4 zeta_g^2) / (4 zeta_g)."""
+    from scipy.linalg import solve_continuous_lyapunov
+    wg, zg, S = 15.6, 0.6, 0.1
+    A_f, B_f, C_f = kanai_tajimi(wg, zg)
+    for w in (0.0, 3.0, wg, 40.0):
+        Hjw = C_f @ np.linalg.solve(1j * w * np.eye(2) - A_f, B_f)
+        hand = (wg ** 4 + 4 * zg ** 2 * wg ** 2 * w ** 2) / ((wg ** 2 - w ** 2) ** 2
+                                                            + 4 * zg ** 2 * wg ** 2 * w ** 2)
+        assert abs(Hjw) ** 2 == pytest.approx(hand, rel=1e-12)
+    X = solve_continuous_lyapunov(A_f, -S * np.outer(B_f, B_f))
+    assert C_f @ X @ C_f == pytest.approx(S * wg * (1 + 4 * zg ** 2) / (4 * zg), rel=1e-10)
+
+
+def test_kanai_tajimi_design_keeps_the_frame_gains_and_adds_a_feedforward():
+    """The design model is block triangular (the filter drives the frame, not back), so the
+    regulator's gains on the frame's states are those of the white design (same Riccati
+    block); the two gains on the filter's states are the H2 feedforward of the estimated a_g."""
+    model = PlantModel.build(configuration="amd")
+    kt = design_lqg(model, LQGWeights(ground_filter_frequency=15.6), H)
+    white = design_lqg(model, LQGWeights(), H)
+    np.testing.assert_allclose(kt.K[:8], white.K, rtol=1e-6, atol=1e-6 * np.max(np.abs(white.K)))
+    assert kt.K.shape == (10,) and np.all(np.abs(kt.K[8:]) > 0)
+    assert np.all(kt.C[:, 8:] == 0) and np.all(kt.C[:, :8] == white.C)

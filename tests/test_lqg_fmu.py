@@ -41,13 +41,18 @@ def test_the_lqg_loop_through_fmus_equals_the_loop_on_the_cores(fmu_dir, elcentr
 
 def test_the_fmu_reports_its_design_and_keeps_its_state(fmu_dir):
     c = Component(fmu_dir / "lqg.fmu", "lqg")
-    c.set_start_values({"drift_weight_1": 0.5, "noise_rms": 0.02})
+    # with the Kanai-Tajimi ground filter (10 design states), so that the port reaches the core
+    c.set_start_values({"drift_weight_1": 0.5, "noise_rms": 0.02, "ground_filter_frequency": 12.0})
     c.initialize(0.0)
-    d = LQGController(PlantModel.build(configuration="amd"),
-                      LQGWeights(drift_weight_1=0.5, noise_rms=0.02), 0.001).design
+    model = PlantModel.build(configuration="amd")
+    d = LQGController(model, LQGWeights(drift_weight_1=0.5, noise_rms=0.02,
+                                        ground_filter_frequency=12.0), 0.001).design
+    white = LQGController(model, LQGWeights(drift_weight_1=0.5, noise_rms=0.02), 0.001).design
     reg, est = c.get(["regulator_spectral_radius", "estimator_spectral_radius"])
+    assert len(d.estimator_poles) == 10
     assert reg == pytest.approx(np.max(np.abs(d.regulator_poles)), rel=1e-12)
     assert est == pytest.approx(np.max(np.abs(d.estimator_poles)), rel=1e-12)
+    assert est != pytest.approx(np.max(np.abs(white.estimator_poles)), rel=1e-9)
     names = ["measured_acceleration_1", "measured_acceleration_2", "measured_acceleration_3",
              "measured_damper_acceleration"]
     rng = np.random.default_rng(0)

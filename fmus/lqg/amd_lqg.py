@@ -28,7 +28,11 @@ _WEIGHTS = (
     ("drift_weight_3", "1", "regulator weight q_3 on (y_3 / Dy_3)^2"),
     ("velocity_weight", "1", "regulator weight q_v on (dy_i / (omega_1 Dy_i))^2"),
     ("stroke_weight", "1", "regulator weight q_s on (x_4 / Dy_3)^2 (U weighted as (U / weight)^2)"),
-    ("ground_intensity", "m2/s3", "intensity S_g of a_g taken as white process noise (Kalman filter)"),
+    ("ground_intensity", "m2/s3", "intensity S_g of the white process noise: a_g itself, or the "
+                                  "Kanai-Tajimi filter's input (Kalman filter)"),
+    ("ground_filter_frequency", "rad/s", "omega_g of the Kanai-Tajimi ground filter of the design "
+                                         "(0: a_g white)"),
+    ("ground_filter_damping", "1", "zeta_g of the Kanai-Tajimi ground filter of the design"),
     ("noise_rms", "m/s2", "sensor-noise RMS per sample assumed by the Kalman filter"),
 )
 
