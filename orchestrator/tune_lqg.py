@@ -49,6 +49,8 @@ TRAINING_RECORDS = {
     "sanfernando-pacoima-164": _DATA + "sanFernando_pacoidaDam_1971/RSN77_SFERN_PUL164-hor1.AT2",
 }
 _TUNED = ("drift_weight_1", "drift_weight_2", "drift_weight_3", "velocity_weight", "stroke_weight")
+#: design parameters the search keeps at their defaults; written to tune.json with the tuned ones
+_FIXED = ("ground_intensity", "ground_filter_frequency", "ground_filter_damping")
 #: starting point of the search (log10 of the tuned weights)
 START = {"drift_weight_1": 0.3, "drift_weight_2": 0.03, "drift_weight_3": 0.03,
          "velocity_weight": 0.01, "stroke_weight": 5e-5}
@@ -115,7 +117,7 @@ def tune_lqg(scenario: Scenario, force_limit: float, stroke_limit: float, durati
     def objective(theta) -> float:
         w = weights_of(theta)
         r = evaluate(w, records, step, force_limit, stroke_limit, scenario.noise_rms, tmd)
-        history.append({"parameters": {k: getattr(w, k) for k in _TUNED + ("ground_intensity",)},
+        history.append({"parameters": {k: getattr(w, k) for k in _TUNED + _FIXED},
                         **r})
         if progress:
             print(f"\r  tune lqg: {len(history):3d} designs, best J = "

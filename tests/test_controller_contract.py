@@ -192,6 +192,7 @@ def test_tune_lqg_refuses_a_design_that_breaks_its_limits_on_the_confirmation(tm
     cand = json.loads((out / "candidate.json").read_text())
     assert cand["recommended"] is False and cand["evaluations"] == 2
     assert not any("elcentro" in r for r in cand["training_records"])
+    assert cand["best"]["parameters"]["ground_filter_frequency"] == 0.0    # self-contained
     assert cand["confirmation"]["peak_stroke_m"] > 0.001
 
 
