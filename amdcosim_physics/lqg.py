@@ -44,6 +44,14 @@ exp([[A, B_u], [0, 0]] h) = [[A_d, B_d], [0, I]],
 where a_g is taken as white noise of intensity S_g (m2/s3) and Q_d comes
 from Van Loan's matrix exponential.
 
+Optionally (``ground_filter_frequency`` omega_g > 0) a_g is Kanai-Tajimi
+filtered white noise (:func:`kanai_tajimi`): the filter's two states are
+appended to q (:func:`design_model`), white w of intensity S_g drives them,
+the regulator leaves them unweighted (its gains on them are the H2
+feedforward of the estimated ground motion; those on q are the white
+design's, the model being block triangular) and the Kalman filter estimates
+them from the accelerometers.
+
 Design (computed at construction, from the model, weights and noise; no tables)
 -------------------------------------------------------------------------------
 Regulator: minimise sum_k h (q_k' Q q_k + (U_k / W)^2), W the building's
