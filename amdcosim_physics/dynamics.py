@@ -124,7 +124,23 @@ class PlantModel(NamedTuple):
 # --------------------------------------------------------------------------
 # Kernels on one trajectory (row); every public function loops over rows.
 # --------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, inline="always")
+def _abs_power(a, e):
+    """a ** e for a >= 0: by repeated squaring when e is a whole number in [0, 64]
+    (the paper's n = 5 gives |z|^4 in two multiplications), ``**`` otherwise."""
+    if e >= 0.0 and e <= 64.0 and e == np.floor(e):
+        k = int(e)
+        result = 1.0
+        while k:
+            if k & 1:
+                result *= a
+            a *= a
+            k >>= 1
+        return result
+    return a ** e
+
+
+@njit(cache=True, inline="always")   # inlined: a call costs as much as the arithmetic
 def _derivative_row(x, a_g, U, p, config, out):
     """dx/dt of one state row ``x`` (11,) with parameters ``p`` (30,) into ``out``."""
     # interstory drifts and rates (y_1 = x_1, y_i = x_i - x_(i-1))
@@ -160,7 +176,7 @@ def _derivative_row(x, a_g, U, p, config, out):
         dy = dy0 if i == 0 else (dy1 if i == 1 else dy2)
         z = x[8 + i]
         az = abs(z)
-        az_nm1 = az ** (p[_N + i] - 1.0)
+        az_nm1 = _abs_power(az, p[_N + i] - 1.0)
         out[8 + i] = (p[_A + i] * dy - p[_BETA + i] * abs(dy) * az_nm1 * z
                       - p[_GAMMA + i] * dy * az_nm1 * az) / p[_DY + i]
 

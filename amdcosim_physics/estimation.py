@@ -35,8 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .dynamics import (N_STATE, PARAM, PlantModel, _derivative_rows, _equilibrium_z_row,
-                       _rk4_rows, njit)
+from .dynamics import (_A, _BETA, _GAMMA, _N, N_PARAM, N_STATE, PARAM, PlantModel,
+                       _derivative_rows, _equilibrium_z_row, _rk4_rows, njit)
 from .parameters import ParameterError
 
 PARAMETER_NAMES = ("k_1", "k_2", "k_3", "alpha", "A", "beta", "gamma")
@@ -50,6 +50,7 @@ HEALTH_INNOVATION_INCONSISTENT = 4
 HEALTH_MEASUREMENT_REFUSED = 8
 
 _PHI_LIMIT = 8.0      # |phi| clip: a factor e^8 ~ 3000 around the nominal value
+_FLOAT_MAX = float(np.finfo(np.float64).max)
 
 
 # parameter kinds in the transformed augmented state
@@ -71,11 +72,77 @@ def _fill_param_rows(S, kind, scol, tstart, tcount, nom, Pb):
                 Pb[r, c] = val
 
 
+# -- the filter's work arrays ------------------------------------------------------
+# Everything the kernels need besides x, P, Q, R lives in one flat float array
+# ``ws``, allocated once per filter; ``lay[i] = (offset, rows, cols)`` locates the
+# 2-D buffer number i (the names below, in this order). One array instead of twenty
+# keeps numba's per-call argument unboxing (about 0.1 us per array) out of the step.
+_BUFFERS = ("W", "nom", "base", "sigmas", "Pb", "X", "Xdot", "work", "ework", "no_energy",
+            "L", "x_saved", "P_saved", "Dx", "WDx", "Y", "Dy", "WDy", "S", "Ls", "Pxy", "B",
+            "vec", "p_post", "z")
+(_B_W, _B_NOM, _B_BASE, _B_SIGMAS, _B_PB, _B_X, _B_XDOT, _B_WORK, _B_EWORK, _B_NO_ENERGY,
+ _B_L, _B_X_SAVED, _B_P_SAVED, _B_DX, _B_WDX, _B_Y, _B_DY, _B_WDY, _B_S, _B_LS, _B_PXY, _B_B,
+ _B_VEC, _B_P_POST, _B_Z) = range(len(_BUFFERS))
+
+# statuses of the predict and update kernels
+_OK, _NOT_POSITIVE_DEFINITE, _NOT_FINITE, _REDRAW_NOT_POSITIVE_DEFINITE, _REFUSED = 0, 1, 2, 3, 4
+
+
+def _buffer_shapes(n: int, N: int, m: int, k: int) -> dict[str, tuple[int, int]]:
+    """Shapes of the work buffers: n states, N sigma points, m measurements at most,
+    k unknown parameters."""
+    return {"W": (2, N), "nom": (1, k), "base": (1, N_PARAM), "sigmas": (N, n),
+            "Pb": (N, N_PARAM), "X": (N, N_STATE), "Xdot": (N, N_STATE), "work": (5, N_STATE),
+            "ework": (4, 4), "no_energy": (1, 4), "L": (n, n), "x_saved": (1, n),
+            "P_saved": (n, n), "Dx": (n, N), "WDx": (n, N), "Y": (N, m), "Dy": (m, N),
+            "WDy": (m, N), "S": (m, m), "Ls": (m, m), "Pxy": (n, m), "B": (n, m),
+            "vec": (3, m), "p_post": (1, N_PARAM), "z": (1, 3)}
+
+
 @njit(cache=True)
-def _draw_sigmas(x, P, scale, center, sigmas):
-    """Sigma points x, x +/- columns of the Cholesky factor of scale * P (eq. A.2)."""
+def _buf(ws, lay, i):
+    """Buffer i of the work array as a (rows, cols) view."""
+    o = lay[i, 0]
+    return ws[o:o + lay[i, 1] * lay[i, 2]].reshape(lay[i, 1], lay[i, 2])
+
+
+@njit(cache=True)
+def _part(ws, lay, i, rows, cols):
+    """The first rows * cols entries of buffer i as a contiguous (rows, cols) view."""
+    o = lay[i, 0]
+    return ws[o:o + rows * cols].reshape(rows, cols)
+
+
+@njit(cache=True)
+def _cholesky_lower(A, scale, L):
+    """L lower triangular with L L^T = scale * A (Cholesky-Banachiewicz, row by row,
+    reading only the lower triangle of A); False if scale * A is not positive
+    definite or not finite (a NaN or inf reaches a diagonal pivot). For the filter's
+    matrices (n <= 18) this beats a LAPACK call through numba and allocates nothing."""
+    n = A.shape[0]
+    for i in range(n):
+        for j in range(i + 1):
+            s = scale * A[i, j]
+            for q in range(j):
+                s -= L[i, q] * L[j, q]
+            if i == j:
+                if not s > 0.0:
+                    return False
+                L[i, i] = math.sqrt(s)
+            else:
+                L[i, j] = s / L[j, j]
+        for j in range(i + 1, n):
+            L[i, j] = 0.0
+    return True
+
+
+@njit(cache=True)
+def _draw_sigmas(x, P, scale, center, sigmas, L):
+    """Sigma points x, x +/- columns of the Cholesky factor L of scale * P (eq. A.2).
+    False (sigmas untouched) if scale * P is not positive definite."""
+    if not _cholesky_lower(P, scale, L):
+        return False
     n = x.shape[0]
-    L = np.linalg.cholesky(scale * P)
     off = 0
     if center:
         sigmas[0, :] = x
@@ -84,6 +151,7 @@ def _draw_sigmas(x, P, scale, center, sigmas):
         for j in range(n):
             sigmas[off + i, j] = x[j] + L[j, i]
             sigmas[off + n + i, j] = x[j] - L[j, i]
+    return True
 
 
 @njit(cache=True)
@@ -97,54 +165,162 @@ def _weighted_mean(W, A, out):
 
 
 @njit(cache=True)
-def _weighted_cov(W, A, a_mean, B, b_mean, add, out, symmetric):
-    """out = add + sum_r W[r] (A[r] - a_mean)(B[r] - b_mean)^T (eqs. A.5, A.7).
+def _deviations(W, A, mean, D, WD):
+    """D[j, r] = A[r, j] - mean[j] and WD[j, r] = W[r] D[j, r] for the columns j of
+    ``mean``: the sigma points' weighted deviations, stored transposed so that the
+    covariance sums run over contiguous memory."""
+    for r in range(A.shape[0]):
+        w = W[r]
+        for j in range(mean.shape[0]):
+            d = A[r, j] - mean[j]
+            D[j, r] = d
+            WD[j, r] = w * d
 
-    ``symmetric`` (A is B): only the upper triangle is summed, then mirrored.
-    """
-    for a in range(A.shape[1]):
-        for b in range(a if symmetric else 0, B.shape[1]):
-            acc = add[a, b]
-            for r in range(A.shape[0]):
-                acc += W[r] * (A[r, a] - a_mean[a]) * (B[r, b] - b_mean[b])
+
+@njit(cache=True, fastmath={"reassoc"})
+def _weighted_cov(WDa, Db, add, out, symmetric):
+    """out = add + sum_r W[r] (a_r - a_mean)(b_r - b_mean)^T (eqs. A.5, A.7) from the
+    deviations of :func:`_deviations` (``add`` of shape (0, 0): nothing added).
+
+    ``symmetric`` (a is b): only the upper triangle is summed, then mirrored. The sums
+    may be reordered (vectorised), which changes only the rounding."""
+    has_add = add.shape[0] > 0
+    for a in range(out.shape[0]):
+        for b in range(a if symmetric else 0, out.shape[1]):
+            acc = 0.0
+            for r in range(WDa.shape[1]):
+                acc += WDa[a, r] * Db[b, r]
+            if has_add:
+                acc += add[a, b]
             out[a, b] = acc
             if symmetric:
                 out[b, a] = acc
 
 
 @njit(cache=True)
-def _ukf_predict(x, P, Q, sigmas, Wm, Wc, scale, center, kind, scol, tstart, tcount, nom,
-                 Pb, X, a_g, U, config, h, substeps, work, ework, no_energy):
-    """Sigma points (A.2), propagation through the core (A.4), mean and covariance (A.5)."""
-    N = sigmas.shape[0]
-    _draw_sigmas(x, P, scale, center, sigmas)
-    _fill_param_rows(sigmas, kind, scol, tstart, tcount, nom, Pb)
-    for r in range(N):
-        for j in range(N_STATE):
-            X[r, j] = sigmas[r, j]
-    _rk4_rows(X, a_g, U, Pb, config, h, substeps, False, no_energy, work, ework)
-    for r in range(N):
-        for j in range(N_STATE):
-            sigmas[r, j] = X[r, j]
-    _weighted_mean(Wm, sigmas, x)
-    _weighted_cov(Wc, sigmas, x, sigmas, x, Q, P, True)
+def _all_finite(A):
+    for v in A.ravel():
+        if not math.isfinite(v):
+            return False
+    return True
 
 
 @njit(cache=True)
-def _ukf_update(x, P, sigmas, Wm, Wc, Pb, X, Xdot, a_g, U, config, n_acc, z_rows, y, R,
-                Y, y_pred, nu):
+def _ukf_predict(x, P, Q, ws, lay, imap, a_g, U, config, h, substeps, scale, center, redraw):
+    """Sigma points (A.2), propagation through the core (A.4), mean and covariance (A.5).
+
+    Returns _OK; _NOT_POSITIVE_DEFINITE (P could not be factorised: nothing changed);
+    _NOT_FINITE (a sigma point's parameters made RK4 unstable: x and P restored);
+    _REDRAW_NOT_POSITIVE_DEFINITE (``redraw``: the predicted P could not be factorised
+    to redraw the points from (x-, P-)). ``imap`` rows: kind, state column, first
+    parameter column and count of each unknown parameter (see ``_fill_param_rows``).
+    """
+    sigmas, L = _buf(ws, lay, _B_SIGMAS), _buf(ws, lay, _B_L)
+    if not _draw_sigmas(x, P, scale, center, sigmas, L):
+        return _NOT_POSITIVE_DEFINITE
+    W, nom, Pb, X = _buf(ws, lay, _B_W), _buf(ws, lay, _B_NOM)[0], _buf(ws, lay, _B_PB), \
+        _buf(ws, lay, _B_X)
+    _fill_param_rows(sigmas, imap[0], imap[1], imap[2], imap[3], nom, Pb)
+    N = sigmas.shape[0]
+    for r in range(N):
+        for j in range(N_STATE):
+            X[r, j] = sigmas[r, j]
+    _rk4_rows(X, a_g, U, Pb, config, h, substeps, False, _buf(ws, lay, _B_NO_ENERGY),
+              _buf(ws, lay, _B_WORK), _buf(ws, lay, _B_EWORK))
+    for r in range(N):
+        for j in range(N_STATE):
+            sigmas[r, j] = X[r, j]
+    x_saved, P_saved = _buf(ws, lay, _B_X_SAVED)[0], _buf(ws, lay, _B_P_SAVED)
+    x_saved[:] = x
+    P_saved[:, :] = P
+    Dx, WDx = _buf(ws, lay, _B_DX), _buf(ws, lay, _B_WDX)
+    _weighted_mean(W[0], sigmas, x)
+    _deviations(W[1], sigmas, x, Dx, WDx)
+    _weighted_cov(WDx, Dx, Q, P, True)
+    if not (_all_finite(x) and _all_finite(P)):
+        x[:] = x_saved
+        P[:, :] = P_saved
+        return _NOT_FINITE
+    if redraw:
+        return _redraw_sigmas(x, P, ws, lay, imap, scale, center)
+    return _OK
+
+
+@njit(cache=True)
+def _redraw_sigmas(x, P, ws, lay, imap, scale, center):
+    """Sigma points of (x-, P-) with their parameter rows, so that Q enters S and Pxy."""
+    if not _draw_sigmas(x, P, scale, center, _buf(ws, lay, _B_SIGMAS), _buf(ws, lay, _B_L)):
+        return _REDRAW_NOT_POSITIVE_DEFINITE
+    _fill_param_rows(_buf(ws, lay, _B_SIGMAS), imap[0], imap[1], imap[2], imap[3],
+                     _buf(ws, lay, _B_NOM)[0], _buf(ws, lay, _B_PB))
+    return _OK
+
+
+@njit(cache=True)
+def _clip_to_physical(x, ws, lay, imap):
+    """Clip runaway transformed parameters (and replace non-finite states); flag states
+    beyond 1.5 times the Bouc-Wen bound (A / (beta + gamma))^(1/n) of the estimate.
+    Leaves the estimate's parameter vector in the ``p_post`` buffer; returns the
+    health bits."""
+    health = HEALTH_OK
+    n = x.shape[0]
+    runaway = not _all_finite(x)
+    for j in range(N_STATE, n):
+        if abs(x[j]) > _PHI_LIMIT:
+            runaway = True
+    if runaway:                        # np.nan_to_num, then clip the parameters
+        for j in range(n):
+            v = x[j]
+            if math.isnan(v):
+                v = 0.0
+            elif math.isinf(v):
+                v = _FLOAT_MAX if v > 0 else -_FLOAT_MAX
+            if j >= N_STATE:
+                v = min(max(v, -_PHI_LIMIT), _PHI_LIMIT)
+            x[j] = v
+        health |= HEALTH_OUT_OF_BOUNDS
+    p = _buf(ws, lay, _B_P_POST)
+    _fill_param_rows(x.reshape(1, n), imap[0], imap[1], imap[2], imap[3],
+                     _buf(ws, lay, _B_NOM)[0], p)
+    p = p[0]
+    bound = (p[_A] / (p[_BETA] + p[_GAMMA])) ** (1.0 / p[_N])
+    if max(abs(x[8]), abs(x[9]), abs(x[10])) > 1.5 * bound:
+        health |= HEALTH_OUT_OF_BOUNDS
+    return health
+
+
+@njit(cache=True)
+def _ukf_update(x, P, R, ws, lay, imap, acc, a_g, U, config, n_acc, n_z, use_z):
     """Observation sigma points (A.6), their statistics (A.7) and the update (A.8).
 
-    ``z_rows`` > 0 appends the sigma points' z_1..z_3 (modified observer).
-    Returns the normalised innovation squared.
+    The measurements are ``acc[:n_acc]`` and, if ``use_z`` (modified observer), the
+    pseudo-observation z^e of the ``z`` buffer (if finite) against the sigma points'
+    z_1..z_3.
+    With S = Ls Ls^T and B = Pxy Ls^-T: K nu = B (Ls^-1 nu), K S K^T = B B^T and
+    NIS = |Ls^-1 nu|^2, so P stays symmetric by construction and no inverse is formed.
+    Then the estimate is kept physical and, with ``n_z``, eq. 18 (A.3) gives the next
+    z^e from this posterior. Returns (status, health bits, NIS, rows used): _REFUSED (a
+    non-finite acceleration: nothing changed) or _NOT_POSITIVE_DEFINITE (S: nothing
+    changed, the estimate only kept physical) or _OK.
     """
+    for j in range(n_acc):
+        if not math.isfinite(acc[j]):
+            return _REFUSED, HEALTH_OK, 0.0, 0
     n = x.shape[0]
+    sigmas, Pb, X, Xdot = (_buf(ws, lay, _B_SIGMAS), _buf(ws, lay, _B_PB),
+                           _buf(ws, lay, _B_X), _buf(ws, lay, _B_XDOT))
+    W, vec, zbuf = _buf(ws, lay, _B_W), _buf(ws, lay, _B_VEC), _buf(ws, lay, _B_Z)[0]
     N = sigmas.shape[0]
+    z_rows = 3 if use_z else 0
+    for j in range(z_rows):
+        if not math.isfinite(zbuf[j]):
+            z_rows = 0
     m = n_acc + z_rows
     for r in range(N):
         for j in range(N_STATE):
             X[r, j] = sigmas[r, j]
     _derivative_rows(X, a_g, U, Pb, config, Xdot)
+    Y = _part(ws, lay, _B_Y, N, m)
     for r in range(N):
         for j in range(3):
             Y[r, j] = Xdot[r, 4 + j] + a_g
@@ -152,35 +328,52 @@ def _ukf_update(x, P, sigmas, Wm, Wc, Pb, X, Xdot, a_g, U, config, n_acc, z_rows
             Y[r, 3] = Xdot[r, 6] + Xdot[r, 7] + a_g
         for j in range(z_rows):
             Y[r, n_acc + j] = sigmas[r, 8 + j]
-    _weighted_mean(Wm, Y, y_pred)
-    S = np.empty((m, m))
-    _weighted_cov(Wc, Y, y_pred, Y, y_pred, R, S, True)
-    Pxy = np.empty((n, m))
-    _weighted_cov(Wc, sigmas, x, Y, y_pred, np.zeros((n, m)), Pxy, False)
-    np.linalg.cholesky(S)            # raises if S is not positive definite
-    Sinv = np.linalg.inv(S)
-    K = Pxy @ Sinv
-    for j in range(m):
-        nu[j] = y[j] - y_pred[j]
-    nis = 0.0
-    for a in range(m):
-        for b in range(m):
-            nis += nu[a] * Sinv[a, b] * nu[b]
-    for a in range(n):
-        acc = 0.0
+    y_pred, nu, w = vec[0, :m], vec[1, :m], vec[2, :m]
+    _weighted_mean(W[0], Y, y_pred)
+    Dy, WDy = _part(ws, lay, _B_DY, m, N), _part(ws, lay, _B_WDY, m, N)
+    _deviations(W[1], Y, y_pred, Dy, WDy)
+    S = _part(ws, lay, _B_S, m, m)
+    _weighted_cov(WDy, Dy, R[:m, :m], S, True)
+    Ls = _part(ws, lay, _B_LS, m, m)
+    if not _cholesky_lower(S, 1.0, Ls):
+        return _NOT_POSITIVE_DEFINITE, _clip_to_physical(x, ws, lay, imap), 0.0, m
+    Dx, WDx = _buf(ws, lay, _B_DX), _buf(ws, lay, _B_WDX)
+    _deviations(W[1], sigmas, x, Dx, WDx)
+    Pxy = _part(ws, lay, _B_PXY, n, m)
+    _weighted_cov(WDx, Dy, R[:0, :0], Pxy, False)
+    B = _part(ws, lay, _B_B, n, m)
+    for a in range(n):                 # B = Pxy Ls^-T: forward substitution per row
         for j in range(m):
-            acc += K[a, j] * nu[j]
-        x[a] += acc
-    KS = K @ S
+            s = Pxy[a, j]
+            for q in range(j):
+                s -= B[a, q] * Ls[j, q]
+            B[a, j] = s / Ls[j, j]
+    nis = 0.0
+    for j in range(m):                 # w = Ls^-1 nu
+        nu[j] = (acc[j] if j < n_acc else zbuf[j - n_acc]) - y_pred[j]
+        s = nu[j]
+        for q in range(j):
+            s -= Ls[j, q] * w[q]
+        w[j] = s / Ls[j, j]
+        nis += w[j] * w[j]
+    vec[:, m:] = 0.0
+    for a in range(n):
+        s = 0.0
+        for j in range(m):
+            s += B[a, j] * w[j]
+        x[a] += s
     for a in range(n):
         for b in range(a, n):
-            acc = 0.0
+            s = 0.0
             for j in range(m):
-                acc += KS[a, j] * K[b, j]
-            v = 0.5 * ((P[a, b] - acc) + (P[b, a] - acc))
+                s += B[a, j] * B[b, j]
+            v = 0.5 * ((P[a, b] - s) + (P[b, a] - s))
             P[a, b] = v
             P[b, a] = v
-    return nis
+    health = _clip_to_physical(x, ws, lay, imap)
+    if n_z:
+        _equilibrium_z_row(x, _buf(ws, lay, _B_P_POST)[0], config, acc, U, zbuf)
+    return _OK, health, nis, m
 
 
 @njit(cache=True)
@@ -420,33 +613,31 @@ class BoucWenUKF:
         self.m = self.n_acc + self.n_z
         self.R = np.diag(np.concatenate([np.full(self.n_acc, s.noise_rms ** 2),
                                          np.full(self.n_z, s.pseudo_observation_std ** 2)]))
-        # sigma points and work buffers
+        # sigma points and work buffers (one flat array, see _BUFFERS)
         self.points = (SymmetricSigmaPoints(n) if s.sigma_points == "symmetric"
                        else MerweScaledSigmaPoints(n))
         N = self.points.num_sigmas
-        self.sigmas = np.empty((N, n))
-        self._X = np.empty((N, N_STATE))
-        self._Xdot = np.empty((N, N_STATE))
-        self._Pb = np.tile(self.base, (N, 1))
-        self._Y = np.empty((N, self.m))
-        self._y = np.empty(self.m)
-        self._y_pred = np.empty(self.m)
-        self._nu = np.empty(self.m)
-        self._work = np.empty((5, N_STATE))
-        self._ework = np.empty((4, 4))
-        self._no_energy = np.zeros((1, 4))
+        shapes = _buffer_shapes(n, N, self.m, len(self.unknown))
+        lay, offset = [], 0
+        for name in _BUFFERS:
+            rows, cols = shapes[name]
+            lay.append((offset, rows, cols))
+            offset += rows * cols
+        self._lay = np.array(lay, dtype=np.int64)
+        self._ws = np.zeros(offset)
+        self._buffer("W")[:] = (self.points.Wm, self.points.Wc)
+        self._buffer("base")[0] = self.base
+        self._buffer("Pb")[:] = self.base
+        self._buffer("p_post")[0] = self.base
         self._h = 1.0 / s.substeps
-        self._p_post = self.base.copy()
         self._index7 = np.array([self.index.get(p, -1) for p in PARAMETER_NAMES], dtype=np.int64)
         self._kind7 = np.array([_KIND_LOGIT if p == "alpha" else _KIND_LOG for p in PARAMETER_NAMES],
                                dtype=np.int64)
         self._nominal7 = np.array([self.nominal[p] for p in PARAMETER_NAMES], dtype=float)
-        self._no_z = np.zeros(3)
-        self._x_saved = np.empty(n)
-        self._P_saved = np.empty((n, n))
         self._prediction_failed = False
-        # how each unknown maps onto the core's parameter vector
-        kinds, scols, tstarts, tcounts, noms = [], [], [], [], []
+        # how each unknown maps onto the core's parameter vector: rows kind, state
+        # column, first parameter column, count (imap), and the nominal values
+        kinds, scols, tstarts, tcounts = [], [], [], []
         for name in self.unknown:
             scols.append(self.index[name])
             if name.startswith("k_"):
@@ -455,25 +646,44 @@ class BoucWenUKF:
             else:
                 kinds.append(_KIND_LOGIT if name == "alpha" else _KIND_LOG)
                 tstarts.append(PARAM[name].start); tcounts.append(3)
-            noms.append(self.nominal[name])
-        self._map = (np.array(kinds, dtype=np.int64), np.array(scols, dtype=np.int64),
-                     np.array(tstarts, dtype=np.int64), np.array(tcounts, dtype=np.int64),
-                     np.array(noms, dtype=float))
-        # pseudo-observation z^e from the previous posterior (None until the first update)
-        self.z_pseudo: np.ndarray | None = None
-        self.y_pred = np.zeros(self.m)
-        self.innovation = np.zeros(self.m)
+        self._imap = np.array([kinds, scols, tstarts, tcounts], dtype=np.int64).reshape(4, -1)
+        self._buffer("nom")[0] = [self.nominal[name] for name in self.unknown]
+        self._map = (*self._imap, self._buffer("nom")[0])
+        # pseudo-observation z^e from the previous posterior (none until the first update)
+        self._has_z = False
         self.nis = 0.0
         self._nis_avg = float(self.m)
         self.health = HEALTH_OK
         self.steps = 0
         self._last_inputs = (0.0, 0.0)
 
-    # -- parameters ----------------------------------------------------------
-    def _fill_parameters(self, S: np.ndarray) -> None:
-        """Natural-unit parameter rows of the core for transformed sigma points S (N, n)."""
-        _fill_param_rows(S, *self._map, self._Pb)
+    # -- work buffers ----------------------------------------------------------
+    def _buffer(self, name: str) -> np.ndarray:
+        """A view of the work buffer ``name`` (see _BUFFERS)."""
+        offset, rows, cols = self._lay[_BUFFERS.index(name)]
+        return self._ws[offset:offset + rows * cols].reshape(rows, cols)
 
+    @property
+    def sigmas(self) -> np.ndarray:
+        """The current sigma points (N, n): propagated, or redrawn from (x-, P-)."""
+        return self._buffer("sigmas")
+
+    @property
+    def z_pseudo(self) -> np.ndarray | None:
+        """The eq. 18 pseudo-observation z^e for the next update (None until the first)."""
+        return self._buffer("z")[0] if self._has_z else None
+
+    @property
+    def y_pred(self) -> np.ndarray:
+        """Predicted measurement of the last update (zeros beyond the rows it used)."""
+        return self._buffer("vec")[0].copy()
+
+    @property
+    def innovation(self) -> np.ndarray:
+        """Innovation of the last update (zeros beyond the rows it used)."""
+        return self._buffer("vec")[1].copy()
+
+    # -- parameters ----------------------------------------------------------
     def parameter_vector(self, x: np.ndarray | None = None) -> np.ndarray:
         """The core's parameter vector (30,) at the estimate ``x`` (default: current)."""
         x = self.x if x is None else x
@@ -506,9 +716,8 @@ class BoucWenUKF:
 
     def outputs(self, out: np.ndarray) -> None:
         """Fill ``out`` (40,): states, parameters, their stds, z^e, NIS (the FMU's outputs)."""
-        z = self.z_pseudo if self.z_pseudo is not None else self._no_z
-        _output_vector(self.x, self.P, self._index7, self._kind7, self._nominal7, z,
-                       self.n_z > 0 and self.z_pseudo is not None, self.nis, out)
+        _output_vector(self.x, self.P, self._index7, self._kind7, self._nominal7,
+                       self._buffer("z")[0], self.n_z > 0 and self._has_z, self.nis, out)
 
     def state_std(self) -> np.ndarray:
         return np.sqrt(np.maximum(np.diag(self.P)[:N_STATE], 0.0))
@@ -529,7 +738,8 @@ class BoucWenUKF:
         _fill_param_rows(out, *self._map, Pb)
         X = np.ascontiguousarray(out[:, :N_STATE])
         _rk4_rows(X, float(a_g), float(U), Pb, self.config, dt * self._h,
-                  self.settings.substeps, False, self._no_energy, self._work, self._ework)
+                  self.settings.substeps, False, np.zeros((1, 4)), np.empty((5, N_STATE)),
+                  np.empty((4, 4)))
         out[:, :N_STATE] = X
         return out
 
@@ -554,99 +764,68 @@ class BoucWenUKF:
         If the prediction is not finite (a sigma point's parameters made the
         structure's RK4 unstable), the estimate before the step is kept and
         health bit 2 is set."""
-        np.copyto(self._x_saved, self.x)
-        np.copyto(self._P_saved, self.P)
         pts = self.points
-        args = (self.Q, self.sigmas, pts.Wm, pts.Wc, pts.scale, pts.center, *self._map,
-                self._Pb, self._X, float(a_g), float(U), self.config, dt * self._h,
-                self.settings.substeps, self._work, self._ework, self._no_energy)
-        try:
-            _ukf_predict(self.x, self.P, *args)
-        except np.linalg.LinAlgError:
+        args = (self.Q, self._ws, self._lay, self._imap, float(a_g), float(U), self.config,
+                dt * self._h, self.settings.substeps, pts.scale, pts.center,
+                self.settings.redraw_sigma_points)
+        status = _ukf_predict(self.x, self.P, *args)
+        if status == _NOT_POSITIVE_DEFINITE:
             self._repair_covariance()
-            _ukf_predict(self.x, self.P, *args)
-        if not (math.isfinite(float(self.x.sum())) and math.isfinite(float(self.P.sum()))):
-            np.copyto(self.x, self._x_saved)
-            np.copyto(self.P, self._P_saved)
+            status = _ukf_predict(self.x, self.P, *args)
+            if status == _NOT_POSITIVE_DEFINITE:
+                raise np.linalg.LinAlgError("P is not positive definite after its repair")
+        if status == _NOT_FINITE:
             self.health |= HEALTH_OUT_OF_BOUNDS
             self._prediction_failed = True
             return
         self._prediction_failed = False
-        if self.settings.redraw_sigma_points:
+        if status == _REDRAW_NOT_POSITIVE_DEFINITE:
             # sigma points of (x-, P-), so that Q enters S and Pxy (a linear KF exactly)
-            try:
-                _draw_sigmas(self.x, self.P, pts.scale, pts.center, self.sigmas)
-            except np.linalg.LinAlgError:
-                self._repair_covariance()
-                _draw_sigmas(self.x, self.P, pts.scale, pts.center, self.sigmas)
-            _fill_param_rows(self.sigmas, *self._map, self._Pb)
+            self._repair_covariance()
+            if _redraw_sigmas(self.x, self.P, self._ws, self._lay, self._imap, pts.scale,
+                              pts.center) != _OK:
+                raise np.linalg.LinAlgError("P is not positive definite after its repair")
 
     def update(self, acc: np.ndarray, a_g: float, U: float) -> None:
-        """Eqs. A.6-A.8 with the measured accelerations (and z^e, modified observer)."""
+        """Eqs. A.6-A.8 with the measured accelerations (and z^e, modified observer).
+        A non-finite acceleration is refused (health bit 8, no update)."""
         s = self.settings
-        y = self._y
-        y[: self.n_acc] = acc[: self.n_acc]
-        z_rows = 0
-        if self.n_z and self.z_pseudo is not None and math.isfinite(float(self.z_pseudo.sum())):
-            y[self.n_acc:] = self.z_pseudo
-            z_rows = 3
-        m = self.n_acc + z_rows
-        R = self.R if z_rows == self.n_z else self.R[:m, :m]
-        try:   # the kernel checks S before it touches x and P
-            self.nis = _ukf_update(self.x, self.P, self.sigmas, self.points.Wm, self.points.Wc,
-                                   self._Pb, self._X, self._Xdot, float(a_g), float(U),
-                                   self.config, self.n_acc, z_rows, y[:m], R,
-                                   self._Y[:, :m] if m < self.m else self._Y,
-                                   self._y_pred[:m], self._nu[:m])
-        except np.linalg.LinAlgError:
+        status, health, nis, m = _ukf_update(self.x, self.P, self.R, self._ws, self._lay,
+                                          self._imap, acc, float(a_g), float(U), self.config,
+                                          self.n_acc, self.n_z, self._has_z)
+        if status == _REFUSED:
+            self.health |= HEALTH_MEASUREMENT_REFUSED
+            self._has_z = False     # the pseudo-observation needs this step's accelerations
+            return
+        self.health |= health
+        if status == _NOT_POSITIVE_DEFINITE:
             # innovation covariance not positive definite: keep the prediction
             self.health |= HEALTH_COVARIANCE_REPAIRED
-            self._keep_physical()
             return
-        self.innovation[:] = 0.0
-        self.innovation[:m] = self._nu[:m]
-        self.y_pred[:] = 0.0
-        self.y_pred[:m] = self._y_pred[:m]
+        self.nis = nis
         a = 1.0 / s.nis_window
-        self._nis_avg = (1 - a) * self._nis_avg + a * self.nis
+        self._nis_avg = (1 - a) * self._nis_avg + a * nis
         if self._nis_avg > 3.0 * m and self.steps > s.nis_window:
             self.health |= HEALTH_INNOVATION_INCONSISTENT
-        self._keep_physical()
         if self.n_z:
-            # eq. 18 / A.3: z from force equilibrium with this posterior, for the next step
-            if self.z_pseudo is None:
-                self.z_pseudo = np.empty(3)
-            _equilibrium_z_row(self.x, self._p_post, self.config, acc, float(U), self.z_pseudo)
+            self._has_z = True      # eq. 18 / A.3, from this posterior, for the next step
 
     def _keep_physical(self) -> None:
         """Clip runaway transformed parameters; flag states beyond the Bouc-Wen bound."""
-        x = self.x
-        if not math.isfinite(float(x.sum())) or (
-                self.n > N_STATE and float(np.abs(x[N_STATE:]).max()) > _PHI_LIMIT):
-            x[N_STATE:] = np.clip(np.nan_to_num(x[N_STATE:]), -_PHI_LIMIT, _PHI_LIMIT)
-            x[:N_STATE] = np.nan_to_num(x[:N_STATE])
-            self.health |= HEALTH_OUT_OF_BOUNDS
-        p = self._p_post
-        _fill_param_rows(x[None, :], *self._map, p[None, :])
-        bound = (p[PARAM["A"].start] / (p[PARAM["beta"].start] + p[PARAM["gamma"].start])
-                 ) ** (1.0 / p[PARAM["n"].start])
-        if max(abs(x[8]), abs(x[9]), abs(x[10])) > 1.5 * bound:
-            self.health |= HEALTH_OUT_OF_BOUNDS
+        self.health |= _clip_to_physical(self.x, self._ws, self._lay, self._imap)
 
     def correct(self, acc: np.ndarray, a_g: float, U: float) -> None:
         """The measurement update with the accelerations ``acc`` (floors 1..3, damper)
         measured at the current time, ``a_g`` and ``U`` the inputs held over the step
         that ended there. A non-finite measurement or input is refused: no update,
         health bit 8."""
-        acc = np.asarray(acc, dtype=float)
         if self._prediction_failed:
-            self.z_pseudo = None
-        elif (math.isfinite(a_g) and math.isfinite(U)
-              and math.isfinite(float(acc[: self.n_acc].sum()))):
-            self.update(acc, a_g, U)
+            self._has_z = False
+        elif math.isfinite(a_g) and math.isfinite(U):
+            self.update(np.asarray(acc, dtype=float), a_g, U)
         else:
             self.health |= HEALTH_MEASUREMENT_REFUSED
-            self.z_pseudo = None     # the pseudo-observation needs this step's accelerations
+            self._has_z = False     # the pseudo-observation needs this step's accelerations
 
     def propagate(self, a_g: float, U: float, dt: float) -> None:
         """:meth:`predict` with non-finite inputs replaced by the last finite ones."""
