@@ -72,17 +72,23 @@ def _fill_param_rows(S, kind, scol, tstart, tcount, nom, Pb):
                 Pb[r, c] = val
 
 
-# -- the filter's work arrays ------------------------------------------------------
-# Everything the kernels need besides x, P, Q, R lives in one flat float array
-# ``ws``, allocated once per filter; ``lay[i] = (offset, rows, cols)`` locates the
-# 2-D buffer number i (the names below, in this order). One array instead of twenty
-# keeps numba's per-call argument unboxing (about 0.1 us per array) out of the step.
-_BUFFERS = ("W", "nom", "base", "sigmas", "Pb", "X", "Xdot", "work", "ework", "no_energy",
-            "L", "x_saved", "P_saved", "Dx", "WDx", "Y", "Dy", "WDy", "S", "Ls", "Pxy", "B",
-            "vec", "p_post", "z")
-(_B_W, _B_NOM, _B_BASE, _B_SIGMAS, _B_PB, _B_X, _B_XDOT, _B_WORK, _B_EWORK, _B_NO_ENERGY,
- _B_L, _B_X_SAVED, _B_P_SAVED, _B_DX, _B_WDX, _B_Y, _B_DY, _B_WDY, _B_S, _B_LS, _B_PXY, _B_B,
- _B_VEC, _B_P_POST, _B_Z) = range(len(_BUFFERS))
+# -- the filter's arrays ----------------------------------------------------------
+# Everything the kernels use lives in one flat float array ``ws`` (the estimate x, P,
+# Q, R, the sigma points and every work buffer), allocated once per filter, and one
+# int array ``iw``: a header (settings), then ``(offset, rows, cols)`` of the 2-D
+# buffer number i (the names below, in this order), then the rows of ``imap`` (see
+# _fill_param_rows). Two arrays instead of thirty keep numba's per-call argument
+# unboxing (about 0.1 us per array) out of the step.
+_BUFFERS = ("x", "P", "Q", "R", "W", "scale", "nom", "base", "sigmas", "Pb", "X", "Xdot",
+            "work", "ework", "no_energy", "L", "x_saved", "P_saved", "Dx", "WDx", "Y", "Dy",
+            "WDy", "S", "Ls", "Pxy", "B", "vec", "p_post", "z")
+(_B_X_EST, _B_P, _B_Q, _B_R, _B_W, _B_SCALE, _B_NOM, _B_BASE, _B_SIGMAS, _B_PB, _B_X, _B_XDOT,
+ _B_WORK, _B_EWORK, _B_NO_ENERGY, _B_L, _B_X_SAVED, _B_P_SAVED, _B_DX, _B_WDX, _B_Y, _B_DY,
+ _B_WDY, _B_S, _B_LS, _B_PXY, _B_B, _B_VEC, _B_P_POST, _B_Z) = range(len(_BUFFERS))
+_N_BUFFERS = len(_BUFFERS)
+# header of iw
+(_I_CONFIG, _I_SUBSTEPS, _I_CENTER, _I_REDRAW, _I_N_ACC, _I_N_Z, _I_K) = range(7)
+_I_LAYOUT = 7
 
 # statuses of the predict and update kernels
 _OK, _NOT_POSITIVE_DEFINITE, _NOT_FINITE, _REDRAW_NOT_POSITIVE_DEFINITE, _REFUSED = 0, 1, 2, 3, 4
@@ -91,7 +97,8 @@ _OK, _NOT_POSITIVE_DEFINITE, _NOT_FINITE, _REDRAW_NOT_POSITIVE_DEFINITE, _REFUSE
 def _buffer_shapes(n: int, N: int, m: int, k: int) -> dict[str, tuple[int, int]]:
     """Shapes of the work buffers: n states, N sigma points, m measurements at most,
     k unknown parameters."""
-    return {"W": (2, N), "nom": (1, k), "base": (1, N_PARAM), "sigmas": (N, n),
+    return {"x": (1, n), "P": (n, n), "Q": (n, n), "R": (m, m), "W": (2, N), "scale": (1, 1),
+            "nom": (1, k), "base": (1, N_PARAM), "sigmas": (N, n),
             "Pb": (N, N_PARAM), "X": (N, N_STATE), "Xdot": (N, N_STATE), "work": (5, N_STATE),
             "ework": (4, 4), "no_energy": (1, 4), "L": (n, n), "x_saved": (1, n),
             "P_saved": (n, n), "Dx": (n, N), "WDx": (n, N), "Y": (N, m), "Dy": (m, N),
@@ -100,17 +107,27 @@ def _buffer_shapes(n: int, N: int, m: int, k: int) -> dict[str, tuple[int, int]]
 
 
 @njit(cache=True)
-def _buf(ws, lay, i):
+def _buf(ws, iw, i):
     """Buffer i of the work array as a (rows, cols) view."""
-    o = lay[i, 0]
-    return ws[o:o + lay[i, 1] * lay[i, 2]].reshape(lay[i, 1], lay[i, 2])
+    j = _I_LAYOUT + 3 * i
+    o = iw[j]
+    return ws[o:o + iw[j + 1] * iw[j + 2]].reshape(iw[j + 1], iw[j + 2])
 
 
 @njit(cache=True)
-def _part(ws, lay, i, rows, cols):
+def _part(ws, iw, i, rows, cols):
     """The first rows * cols entries of buffer i as a contiguous (rows, cols) view."""
-    o = lay[i, 0]
+    o = iw[_I_LAYOUT + 3 * i]
     return ws[o:o + rows * cols].reshape(rows, cols)
+
+
+@njit(cache=True)
+def _fill_params(S, ws, iw, Pb):
+    """_fill_param_rows for the rows S with the filter's map of unknown parameters."""
+    k = iw[_I_K]
+    o = _I_LAYOUT + 3 * _N_BUFFERS
+    _fill_param_rows(S, iw[o:o + k], iw[o + k:o + 2 * k], iw[o + 2 * k:o + 3 * k],
+                     iw[o + 3 * k:o + 4 * k], _buf(ws, iw, _B_NOM)[0], Pb)
 
 
 @njit(cache=True)
@@ -206,34 +223,34 @@ def _all_finite(A):
 
 
 @njit(cache=True)
-def _ukf_predict(x, P, Q, ws, lay, imap, a_g, U, config, h, substeps, scale, center, redraw):
+def _ukf_predict(ws, iw, a_g, U, h):
     """Sigma points (A.2), propagation through the core (A.4), mean and covariance (A.5).
 
     Returns _OK; _NOT_POSITIVE_DEFINITE (P could not be factorised: nothing changed);
     _NOT_FINITE (a sigma point's parameters made RK4 unstable: x and P restored);
-    _REDRAW_NOT_POSITIVE_DEFINITE (``redraw``: the predicted P could not be factorised
-    to redraw the points from (x-, P-)). ``imap`` rows: kind, state column, first
-    parameter column and count of each unknown parameter (see ``_fill_param_rows``).
+    _REDRAW_NOT_POSITIVE_DEFINITE (redraw set: the predicted P could not be factorised
+    to redraw the points from (x-, P-)). h: the RK4 step (dt / substeps).
     """
-    sigmas, L = _buf(ws, lay, _B_SIGMAS), _buf(ws, lay, _B_L)
+    x, P, Q = _buf(ws, iw, _B_X_EST)[0], _buf(ws, iw, _B_P), _buf(ws, iw, _B_Q)
+    scale, center = _buf(ws, iw, _B_SCALE)[0, 0], iw[_I_CENTER] != 0
+    sigmas, L = _buf(ws, iw, _B_SIGMAS), _buf(ws, iw, _B_L)
     if not _draw_sigmas(x, P, scale, center, sigmas, L):
         return _NOT_POSITIVE_DEFINITE
-    W, nom, Pb, X = _buf(ws, lay, _B_W), _buf(ws, lay, _B_NOM)[0], _buf(ws, lay, _B_PB), \
-        _buf(ws, lay, _B_X)
-    _fill_param_rows(sigmas, imap[0], imap[1], imap[2], imap[3], nom, Pb)
+    W, Pb, X = _buf(ws, iw, _B_W), _buf(ws, iw, _B_PB), _buf(ws, iw, _B_X)
+    _fill_params(sigmas, ws, iw, Pb)
     N = sigmas.shape[0]
     for r in range(N):
         for j in range(N_STATE):
             X[r, j] = sigmas[r, j]
-    _rk4_rows(X, a_g, U, Pb, config, h, substeps, False, _buf(ws, lay, _B_NO_ENERGY),
-              _buf(ws, lay, _B_WORK), _buf(ws, lay, _B_EWORK))
+    _rk4_rows(X, a_g, U, Pb, iw[_I_CONFIG], h, iw[_I_SUBSTEPS], False,
+              _buf(ws, iw, _B_NO_ENERGY), _buf(ws, iw, _B_WORK), _buf(ws, iw, _B_EWORK))
     for r in range(N):
         for j in range(N_STATE):
             sigmas[r, j] = X[r, j]
-    x_saved, P_saved = _buf(ws, lay, _B_X_SAVED)[0], _buf(ws, lay, _B_P_SAVED)
+    x_saved, P_saved = _buf(ws, iw, _B_X_SAVED)[0], _buf(ws, iw, _B_P_SAVED)
     x_saved[:] = x
     P_saved[:, :] = P
-    Dx, WDx = _buf(ws, lay, _B_DX), _buf(ws, lay, _B_WDX)
+    Dx, WDx = _buf(ws, iw, _B_DX), _buf(ws, iw, _B_WDX)
     _weighted_mean(W[0], sigmas, x)
     _deviations(W[1], sigmas, x, Dx, WDx)
     _weighted_cov(WDx, Dx, Q, P, True)
@@ -241,28 +258,31 @@ def _ukf_predict(x, P, Q, ws, lay, imap, a_g, U, config, h, substeps, scale, cen
         x[:] = x_saved
         P[:, :] = P_saved
         return _NOT_FINITE
-    if redraw:
-        return _redraw_sigmas(x, P, ws, lay, imap, scale, center)
+    if iw[_I_REDRAW]:
+        return _redraw_sigmas(ws, iw)
     return _OK
 
 
 @njit(cache=True)
-def _redraw_sigmas(x, P, ws, lay, imap, scale, center):
+def _redraw_sigmas(ws, iw):
     """Sigma points of (x-, P-) with their parameter rows, so that Q enters S and Pxy."""
-    if not _draw_sigmas(x, P, scale, center, _buf(ws, lay, _B_SIGMAS), _buf(ws, lay, _B_L)):
+    sigmas = _buf(ws, iw, _B_SIGMAS)
+    if not _draw_sigmas(_buf(ws, iw, _B_X_EST)[0], _buf(ws, iw, _B_P),
+                        _buf(ws, iw, _B_SCALE)[0, 0], iw[_I_CENTER] != 0, sigmas,
+                        _buf(ws, iw, _B_L)):
         return _REDRAW_NOT_POSITIVE_DEFINITE
-    _fill_param_rows(_buf(ws, lay, _B_SIGMAS), imap[0], imap[1], imap[2], imap[3],
-                     _buf(ws, lay, _B_NOM)[0], _buf(ws, lay, _B_PB))
+    _fill_params(sigmas, ws, iw, _buf(ws, iw, _B_PB))
     return _OK
 
 
 @njit(cache=True)
-def _clip_to_physical(x, ws, lay, imap):
+def _clip_to_physical(ws, iw):
     """Clip runaway transformed parameters (and replace non-finite states); flag states
     beyond 1.5 times the Bouc-Wen bound (A / (beta + gamma))^(1/n) of the estimate.
     Leaves the estimate's parameter vector in the ``p_post`` buffer; returns the
     health bits."""
     health = HEALTH_OK
+    x = _buf(ws, iw, _B_X_EST)[0]
     n = x.shape[0]
     runaway = not _all_finite(x)
     for j in range(N_STATE, n):
@@ -279,9 +299,8 @@ def _clip_to_physical(x, ws, lay, imap):
                 v = min(max(v, -_PHI_LIMIT), _PHI_LIMIT)
             x[j] = v
         health |= HEALTH_OUT_OF_BOUNDS
-    p = _buf(ws, lay, _B_P_POST)
-    _fill_param_rows(x.reshape(1, n), imap[0], imap[1], imap[2], imap[3],
-                     _buf(ws, lay, _B_NOM)[0], p)
+    p = _buf(ws, iw, _B_P_POST)
+    _fill_params(_buf(ws, iw, _B_X_EST), ws, iw, p)
     p = p[0]
     bound = (p[_A] / (p[_BETA] + p[_GAMMA])) ** (1.0 / p[_N])
     if max(abs(x[8]), abs(x[9]), abs(x[10])) > 1.5 * bound:
@@ -290,7 +309,7 @@ def _clip_to_physical(x, ws, lay, imap):
 
 
 @njit(cache=True)
-def _ukf_update(x, P, R, ws, lay, imap, acc, a_g, U, config, n_acc, n_z, use_z):
+def _ukf_update(ws, iw, acc, a_g, U, use_z):
     """Observation sigma points (A.6), their statistics (A.7) and the update (A.8).
 
     The measurements are ``acc[:n_acc]`` and, if ``use_z`` (modified observer), the
@@ -303,13 +322,15 @@ def _ukf_update(x, P, R, ws, lay, imap, acc, a_g, U, config, n_acc, n_z, use_z):
     non-finite acceleration: nothing changed) or _NOT_POSITIVE_DEFINITE (S: nothing
     changed, the estimate only kept physical) or _OK.
     """
+    n_acc, config = iw[_I_N_ACC], iw[_I_CONFIG]
     for j in range(n_acc):
         if not math.isfinite(acc[j]):
             return _REFUSED, HEALTH_OK, 0.0, 0
+    x, P, R = _buf(ws, iw, _B_X_EST)[0], _buf(ws, iw, _B_P), _buf(ws, iw, _B_R)
     n = x.shape[0]
-    sigmas, Pb, X, Xdot = (_buf(ws, lay, _B_SIGMAS), _buf(ws, lay, _B_PB),
-                           _buf(ws, lay, _B_X), _buf(ws, lay, _B_XDOT))
-    W, vec, zbuf = _buf(ws, lay, _B_W), _buf(ws, lay, _B_VEC), _buf(ws, lay, _B_Z)[0]
+    sigmas, Pb, X, Xdot = (_buf(ws, iw, _B_SIGMAS), _buf(ws, iw, _B_PB),
+                           _buf(ws, iw, _B_X), _buf(ws, iw, _B_XDOT))
+    W, vec, zbuf = _buf(ws, iw, _B_W), _buf(ws, iw, _B_VEC), _buf(ws, iw, _B_Z)[0]
     N = sigmas.shape[0]
     z_rows = 3 if use_z else 0
     for j in range(z_rows):
@@ -320,7 +341,7 @@ def _ukf_update(x, P, R, ws, lay, imap, acc, a_g, U, config, n_acc, n_z, use_z):
         for j in range(N_STATE):
             X[r, j] = sigmas[r, j]
     _derivative_rows(X, a_g, U, Pb, config, Xdot)
-    Y = _part(ws, lay, _B_Y, N, m)
+    Y = _part(ws, iw, _B_Y, N, m)
     for r in range(N):
         for j in range(3):
             Y[r, j] = Xdot[r, 4 + j] + a_g
@@ -330,18 +351,18 @@ def _ukf_update(x, P, R, ws, lay, imap, acc, a_g, U, config, n_acc, n_z, use_z):
             Y[r, n_acc + j] = sigmas[r, 8 + j]
     y_pred, nu, w = vec[0, :m], vec[1, :m], vec[2, :m]
     _weighted_mean(W[0], Y, y_pred)
-    Dy, WDy = _part(ws, lay, _B_DY, m, N), _part(ws, lay, _B_WDY, m, N)
+    Dy, WDy = _part(ws, iw, _B_DY, m, N), _part(ws, iw, _B_WDY, m, N)
     _deviations(W[1], Y, y_pred, Dy, WDy)
-    S = _part(ws, lay, _B_S, m, m)
+    S = _part(ws, iw, _B_S, m, m)
     _weighted_cov(WDy, Dy, R[:m, :m], S, True)
-    Ls = _part(ws, lay, _B_LS, m, m)
+    Ls = _part(ws, iw, _B_LS, m, m)
     if not _cholesky_lower(S, 1.0, Ls):
-        return _NOT_POSITIVE_DEFINITE, _clip_to_physical(x, ws, lay, imap), 0.0, m
-    Dx, WDx = _buf(ws, lay, _B_DX), _buf(ws, lay, _B_WDX)
+        return _NOT_POSITIVE_DEFINITE, _clip_to_physical(ws, iw), 0.0, m
+    Dx, WDx = _buf(ws, iw, _B_DX), _buf(ws, iw, _B_WDX)
     _deviations(W[1], sigmas, x, Dx, WDx)
-    Pxy = _part(ws, lay, _B_PXY, n, m)
+    Pxy = _part(ws, iw, _B_PXY, n, m)
     _weighted_cov(WDx, Dy, R[:0, :0], Pxy, False)
-    B = _part(ws, lay, _B_B, n, m)
+    B = _part(ws, iw, _B_B, n, m)
     for a in range(n):                 # B = Pxy Ls^-T: forward substitution per row
         for j in range(m):
             s = Pxy[a, j]
@@ -370,9 +391,9 @@ def _ukf_update(x, P, R, ws, lay, imap, acc, a_g, U, config, n_acc, n_z, use_z):
             v = 0.5 * ((P[a, b] - s) + (P[b, a] - s))
             P[a, b] = v
             P[b, a] = v
-    health = _clip_to_physical(x, ws, lay, imap)
-    if n_z:
-        _equilibrium_z_row(x, _buf(ws, lay, _B_P_POST)[0], config, acc, U, zbuf)
+    health = _clip_to_physical(ws, iw)
+    if iw[_I_N_Z]:
+        _equilibrium_z_row(x, _buf(ws, iw, _B_P_POST)[0], config, acc, U, zbuf)
     return _OK, health, nis, m
 
 
@@ -586,15 +607,15 @@ class BoucWenUKF:
         self.n = n = N_STATE + len(self.unknown)
         self.index = {name: N_STATE + j for j, name in enumerate(self.unknown)}
         # initial estimate
-        self.x = np.zeros(n)
+        x0 = np.zeros(n)
         for name in self.unknown:
             v0 = s.initial_factor * self.nominal[name]
             if name == "alpha":
                 if not 0 < v0 < 1:
                     raise ParameterError(f"initial_factor: initial alpha = {v0!r} must lie in (0, 1)")
-                self.x[self.index[name]] = _logit(v0)
+                x0[self.index[name]] = _logit(v0)
             else:
-                self.x[self.index[name]] = math.log(s.initial_factor)
+                x0[self.index[name]] = math.log(s.initial_factor)
         p0 = np.concatenate([np.full(4, s.p0_displacement_std), np.full(4, s.p0_velocity_std),
                              np.full(3, s.p0_hysteretic_std),
                              np.full(len(self.unknown), s.p0_parameter_std)])
@@ -604,39 +625,17 @@ class BoucWenUKF:
         if not nominal.configuration.has_damper_dof:   # x_4, dx_4 are identically zero
             p0[[3, 7]] = 0.0
             q[[3, 7]] = 0.0
-        self.P = np.diag(p0 ** 2)
-        self.Q = np.diag(q ** 2)
         self._p_floor = 1e-30
         # measurements
         self.n_acc = 4 if (s.use_damper_acceleration and nominal.configuration.has_damper_dof) else 3
         self.n_z = 3 if s.observer == "modified" else 0
         self.m = self.n_acc + self.n_z
-        self.R = np.diag(np.concatenate([np.full(self.n_acc, s.noise_rms ** 2),
-                                         np.full(self.n_z, s.pseudo_observation_std ** 2)]))
-        # sigma points and work buffers (one flat array, see _BUFFERS)
+        # sigma points
         self.points = (SymmetricSigmaPoints(n) if s.sigma_points == "symmetric"
                        else MerweScaledSigmaPoints(n))
         N = self.points.num_sigmas
-        shapes = _buffer_shapes(n, N, self.m, len(self.unknown))
-        lay, offset = [], 0
-        for name in _BUFFERS:
-            rows, cols = shapes[name]
-            lay.append((offset, rows, cols))
-            offset += rows * cols
-        self._lay = np.array(lay, dtype=np.int64)
-        self._ws = np.zeros(offset)
-        self._buffer("W")[:] = (self.points.Wm, self.points.Wc)
-        self._buffer("base")[0] = self.base
-        self._buffer("Pb")[:] = self.base
-        self._buffer("p_post")[0] = self.base
-        self._h = 1.0 / s.substeps
-        self._index7 = np.array([self.index.get(p, -1) for p in PARAMETER_NAMES], dtype=np.int64)
-        self._kind7 = np.array([_KIND_LOGIT if p == "alpha" else _KIND_LOG for p in PARAMETER_NAMES],
-                               dtype=np.int64)
-        self._nominal7 = np.array([self.nominal[p] for p in PARAMETER_NAMES], dtype=float)
-        self._prediction_failed = False
-        # how each unknown maps onto the core's parameter vector: rows kind, state
-        # column, first parameter column, count (imap), and the nominal values
+        # how each unknown maps onto the core's parameter vector (imap rows: kind, state
+        # column, first parameter column, count), with the nominal values
         kinds, scols, tstarts, tcounts = [], [], [], []
         for name in self.unknown:
             scols.append(self.index[name])
@@ -646,9 +645,40 @@ class BoucWenUKF:
             else:
                 kinds.append(_KIND_LOGIT if name == "alpha" else _KIND_LOG)
                 tstarts.append(PARAM[name].start); tcounts.append(3)
-        self._imap = np.array([kinds, scols, tstarts, tcounts], dtype=np.int64).reshape(4, -1)
-        self._buffer("nom")[0] = [self.nominal[name] for name in self.unknown]
-        self._map = (*self._imap, self._buffer("nom")[0])
+        imap = np.array([kinds, scols, tstarts, tcounts], dtype=np.int64).reshape(4, -1)
+        nom = np.array([self.nominal[name] for name in self.unknown], dtype=float)
+        self._map = (*imap, nom)
+        # the filter's arrays (see _BUFFERS)
+        shapes = _buffer_shapes(n, N, self.m, len(self.unknown))
+        layout, offset = [], 0
+        for name in _BUFFERS:
+            rows, cols = shapes[name]
+            layout.append((offset, rows, cols))
+            offset += rows * cols
+        self._layout = {name: tuple(int(v) for v in row) for name, row in zip(_BUFFERS, layout)}
+        header = [self.config, s.substeps, int(self.points.center),
+                  int(s.redraw_sigma_points), self.n_acc, self.n_z, len(self.unknown)]
+        assert len(header) == _I_LAYOUT
+        self._iw = np.concatenate([np.array(header, dtype=np.int64),
+                                   np.array(layout, dtype=np.int64).ravel(), imap.ravel()])
+        self._ws = np.zeros(offset)
+        self.x = x0
+        self.P = np.diag(p0 ** 2)
+        self.Q = np.diag(q ** 2)
+        self.R = np.diag(np.concatenate([np.full(self.n_acc, s.noise_rms ** 2),
+                                         np.full(self.n_z, s.pseudo_observation_std ** 2)]))
+        self._buffer("W")[:] = (self.points.Wm, self.points.Wc)
+        self._buffer("scale")[0, 0] = self.points.scale
+        self._buffer("nom")[0] = nom
+        self._buffer("base")[0] = self.base
+        self._buffer("Pb")[:] = self.base
+        self._buffer("p_post")[0] = self.base
+        self._h = 1.0 / s.substeps
+        self._index7 = np.array([self.index.get(p, -1) for p in PARAMETER_NAMES], dtype=np.int64)
+        self._kind7 = np.array([_KIND_LOGIT if p == "alpha" else _KIND_LOG for p in PARAMETER_NAMES],
+                               dtype=np.int64)
+        self._nominal7 = np.array([self.nominal[p] for p in PARAMETER_NAMES], dtype=float)
+        self._prediction_failed = False
         # pseudo-observation z^e from the previous posterior (none until the first update)
         self._has_z = False
         self.nis = 0.0
@@ -657,11 +687,47 @@ class BoucWenUKF:
         self.steps = 0
         self._last_inputs = (0.0, 0.0)
 
-    # -- work buffers ----------------------------------------------------------
+    # -- the filter's arrays: views into the one work array ----------------------
     def _buffer(self, name: str) -> np.ndarray:
-        """A view of the work buffer ``name`` (see _BUFFERS)."""
-        offset, rows, cols = self._lay[_BUFFERS.index(name)]
+        """A view of the buffer ``name`` (see _BUFFERS)."""
+        offset, rows, cols = self._layout[name]
         return self._ws[offset:offset + rows * cols].reshape(rows, cols)
+
+    @property
+    def x(self) -> np.ndarray:
+        """The estimate (n,): 11 states, then the unknown parameters (transformed)."""
+        return self._buffer("x")[0]
+
+    @x.setter
+    def x(self, value) -> None:
+        self._buffer("x")[0] = value
+
+    @property
+    def P(self) -> np.ndarray:
+        """Its covariance (n, n)."""
+        return self._buffer("P")
+
+    @P.setter
+    def P(self, value) -> None:
+        self._buffer("P")[:] = value
+
+    @property
+    def Q(self) -> np.ndarray:
+        """Process noise covariance per step (n, n)."""
+        return self._buffer("Q")
+
+    @Q.setter
+    def Q(self, value) -> None:
+        self._buffer("Q")[:] = value
+
+    @property
+    def R(self) -> np.ndarray:
+        """Measurement noise covariance (m, m): accelerations, then z^e (modified)."""
+        return self._buffer("R")
+
+    @R.setter
+    def R(self, value) -> None:
+        self._buffer("R")[:] = value
 
     @property
     def sigmas(self) -> np.ndarray:
@@ -764,14 +830,10 @@ class BoucWenUKF:
         If the prediction is not finite (a sigma point's parameters made the
         structure's RK4 unstable), the estimate before the step is kept and
         health bit 2 is set."""
-        pts = self.points
-        args = (self.Q, self._ws, self._lay, self._imap, float(a_g), float(U), self.config,
-                dt * self._h, self.settings.substeps, pts.scale, pts.center,
-                self.settings.redraw_sigma_points)
-        status = _ukf_predict(self.x, self.P, *args)
+        status = _ukf_predict(self._ws, self._iw, float(a_g), float(U), dt * self._h)
         if status == _NOT_POSITIVE_DEFINITE:
             self._repair_covariance()
-            status = _ukf_predict(self.x, self.P, *args)
+            status = _ukf_predict(self._ws, self._iw, float(a_g), float(U), dt * self._h)
             if status == _NOT_POSITIVE_DEFINITE:
                 raise np.linalg.LinAlgError("P is not positive definite after its repair")
         if status == _NOT_FINITE:
@@ -782,17 +844,15 @@ class BoucWenUKF:
         if status == _REDRAW_NOT_POSITIVE_DEFINITE:
             # sigma points of (x-, P-), so that Q enters S and Pxy (a linear KF exactly)
             self._repair_covariance()
-            if _redraw_sigmas(self.x, self.P, self._ws, self._lay, self._imap, pts.scale,
-                              pts.center) != _OK:
+            if _redraw_sigmas(self._ws, self._iw) != _OK:
                 raise np.linalg.LinAlgError("P is not positive definite after its repair")
 
     def update(self, acc: np.ndarray, a_g: float, U: float) -> None:
         """Eqs. A.6-A.8 with the measured accelerations (and z^e, modified observer).
         A non-finite acceleration is refused (health bit 8, no update)."""
         s = self.settings
-        status, health, nis, m = _ukf_update(self.x, self.P, self.R, self._ws, self._lay,
-                                          self._imap, acc, float(a_g), float(U), self.config,
-                                          self.n_acc, self.n_z, self._has_z)
+        status, health, nis, m = _ukf_update(self._ws, self._iw, acc, float(a_g), float(U),
+                                             self._has_z)
         if status == _REFUSED:
             self.health |= HEALTH_MEASUREMENT_REFUSED
             self._has_z = False     # the pseudo-observation needs this step's accelerations
@@ -809,10 +869,6 @@ class BoucWenUKF:
             self.health |= HEALTH_INNOVATION_INCONSISTENT
         if self.n_z:
             self._has_z = True      # eq. 18 / A.3, from this posterior, for the next step
-
-    def _keep_physical(self) -> None:
-        """Clip runaway transformed parameters; flag states beyond the Bouc-Wen bound."""
-        self.health |= _clip_to_physical(self.x, self._ws, self._lay, self._imap)
 
     def correct(self, acc: np.ndarray, a_g: float, U: float) -> None:
         """The measurement update with the accelerations ``acc`` (floors 1..3, damper)
