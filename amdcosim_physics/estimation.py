@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .dynamics import (_A, _BETA, _GAMMA, _N, N_PARAM, N_STATE, PARAM, PlantModel,
+from .dynamics import (_A, _BETA, _GAMMA, _N, HAVE_NUMBA, N_PARAM, N_STATE, PARAM, PlantModel,
                        _derivative_rows, _equilibrium_z_row, _rk4_rows, njit)
 from .parameters import ParameterError
 
@@ -106,19 +106,40 @@ def _buffer_shapes(n: int, N: int, m: int, k: int) -> dict[str, tuple[int, int]]
             "vec": (3, m), "p_post": (1, N_PARAM), "z": (1, 3)}
 
 
+if HAVE_NUMBA:
+    import numba
+    from numba import types
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def _float_pointer(typingctx, address):
+        """The address (an integer) as a float64 pointer, for numba.carray."""
+        def codegen(context, builder, signature, args):
+            return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.float64)))
+        return types.CPointer(types.float64)(types.uintp), codegen
+
+    @njit(cache=True)
+    def _view(ws, offset, rows, cols):
+        """ws[offset:offset + rows * cols] as a C-contiguous (rows, cols) array, inside a
+        kernel only (it holds no reference to ws). reshape would cost 40 ns a call (a
+        C helper), about 1.5 us per step over the 40 buffers a step uses."""
+        return numba.carray(_float_pointer(ws.ctypes.data + 8 * offset), (rows, cols))
+else:  # pragma: no cover - exercised only where numba is absent
+    def _view(ws, offset, rows, cols):
+        return ws[offset:offset + rows * cols].reshape(rows, cols)
+
+
 @njit(cache=True)
 def _buf(ws, iw, i):
     """Buffer i of the work array as a (rows, cols) view."""
     j = _I_LAYOUT + 3 * i
-    o = iw[j]
-    return ws[o:o + iw[j + 1] * iw[j + 2]].reshape(iw[j + 1], iw[j + 2])
+    return _view(ws, iw[j], iw[j + 1], iw[j + 2])
 
 
 @njit(cache=True)
 def _part(ws, iw, i, rows, cols):
     """The first rows * cols entries of buffer i as a contiguous (rows, cols) view."""
-    o = iw[_I_LAYOUT + 3 * i]
-    return ws[o:o + rows * cols].reshape(rows, cols)
+    return _view(ws, iw[_I_LAYOUT + 3 * i], rows, cols)
 
 
 @njit(cache=True)
@@ -128,6 +149,48 @@ def _fill_params(S, ws, iw, Pb):
     o = _I_LAYOUT + 3 * _N_BUFFERS
     _fill_param_rows(S, iw[o:o + k], iw[o + k:o + 2 * k], iw[o + 2 * k:o + 3 * k],
                      iw[o + 3 * k:o + 4 * k], _buf(ws, iw, _B_NOM)[0], Pb)
+
+
+@njit(cache=True)
+def _fill_sigma_params(x, L, center, ws, iw, Pb):
+    """The parameter rows Pb of the sigma points x, x + L[:, i], x - L[:, i] (eq. A.2):
+    :func:`_fill_param_rows` with one exp per pair instead of two, e^(x +/- l) =
+    e^x e^(+/-l) (equal up to rounding), and none where l = 0 (L is lower triangular,
+    so a parameter's column is x itself for every sigma point past its own index)."""
+    k = iw[_I_K]
+    o = _I_LAYOUT + 3 * _N_BUFFERS
+    kind, scol, tstart = iw[o:o + k], iw[o + k:o + 2 * k], iw[o + 2 * k:o + 3 * k]
+    tcount, nom = iw[o + 3 * k:o + 4 * k], _buf(ws, iw, _B_NOM)[0]
+    n = x.shape[0]
+    off = 1 if center else 0
+    for j in range(k):
+        c = scol[j]
+        logit = kind[j] == _KIND_LOGIT
+        xc = x[c]
+        e0 = math.exp(-xc if logit else xc)       # e^(-v) for the logit, e^v for the log
+        for r in range(-off, n):                    # r = -1: the centre point
+            l = 0.0 if r < 0 else L[c, r]
+            v_plus, v_minus = xc + l, xc - l
+            if l == 0.0 and abs(xc) <= _PHI_LIMIT:
+                e_plus = e_minus = e0
+            elif abs(v_plus) <= _PHI_LIMIT and abs(v_minus) <= _PHI_LIMIT:
+                f = math.exp(-l if logit else l)
+                e_plus, e_minus = e0 * f, e0 / f
+            else:                                   # clipped as in _fill_param_rows
+                v_plus = min(max(v_plus, -_PHI_LIMIT), _PHI_LIMIT)
+                v_minus = min(max(v_minus, -_PHI_LIMIT), _PHI_LIMIT)
+                e_plus = math.exp(-v_plus if logit else v_plus)
+                e_minus = math.exp(-v_minus if logit else v_minus)
+            if logit:
+                val_plus, val_minus = 1.0 / (1.0 + e_plus), 1.0 / (1.0 + e_minus)
+            else:
+                val_plus, val_minus = nom[j] * e_plus, nom[j] * e_minus
+            for col in range(tstart[j], tstart[j] + tcount[j]):
+                if r < 0:
+                    Pb[0, col] = val_plus
+                else:
+                    Pb[off + r, col] = val_plus
+                    Pb[off + n + r, col] = val_minus
 
 
 @njit(cache=True)
@@ -237,7 +300,7 @@ def _ukf_predict(ws, iw, a_g, U, h):
     if not _draw_sigmas(x, P, scale, center, sigmas, L):
         return _NOT_POSITIVE_DEFINITE
     W, Pb, X = _buf(ws, iw, _B_W), _buf(ws, iw, _B_PB), _buf(ws, iw, _B_X)
-    _fill_params(sigmas, ws, iw, Pb)
+    _fill_sigma_params(x, L, center, ws, iw, Pb)
     N = sigmas.shape[0]
     for r in range(N):
         for j in range(N_STATE):
@@ -254,7 +317,12 @@ def _ukf_predict(ws, iw, a_g, U, h):
     _weighted_mean(W[0], sigmas, x)
     _deviations(W[1], sigmas, x, Dx, WDx)
     _weighted_cov(WDx, Dx, Q, P, True)
-    if not (_all_finite(x) and _all_finite(P)):
+    finite = _all_finite(x)
+    for i in range(x.shape[0]):
+        # (an off-diagonal entry is finite when both its diagonal entries are: the sums
+        # are over products of the same deviations)
+        finite = finite and math.isfinite(P[i, i])
+    if not finite:
         x[:] = x_saved
         P[:, :] = P_saved
         return _NOT_FINITE
@@ -359,7 +427,8 @@ def _ukf_update(ws, iw, acc, a_g, U, use_z):
     if not _cholesky_lower(S, 1.0, Ls):
         return _NOT_POSITIVE_DEFINITE, _clip_to_physical(ws, iw), 0.0, m
     Dx, WDx = _buf(ws, iw, _B_DX), _buf(ws, iw, _B_WDX)
-    _deviations(W[1], sigmas, x, Dx, WDx)
+    if iw[_I_REDRAW]:        # otherwise the prediction's, of these very points about x
+        _deviations(W[1], sigmas, x, Dx, WDx)
     Pxy = _part(ws, iw, _B_PXY, n, m)
     _weighted_cov(WDx, Dy, R[:0, :0], Pxy, False)
     B = _part(ws, iw, _B_B, n, m)
@@ -395,6 +464,17 @@ def _ukf_update(ws, iw, acc, a_g, U, use_z):
     if iw[_I_N_Z]:
         _equilibrium_z_row(x, _buf(ws, iw, _B_P_POST)[0], config, acc, U, zbuf)
     return _OK, health, nis, m
+
+
+@njit(cache=True)
+def _ukf_step(ws, iw, acc, a_g, U, h, use_z):
+    """:func:`_ukf_predict`, then, if it succeeded, :func:`_ukf_update`: one call per
+    step. Returns the predict status and the update's four results."""
+    status = _ukf_predict(ws, iw, a_g, U, h)
+    if status != _OK:
+        return status, _OK, HEALTH_OK, 0.0, 0
+    update_status, health, nis, m = _ukf_update(ws, iw, acc, a_g, U, use_z)
+    return _OK, update_status, health, nis, m
 
 
 @njit(cache=True)
@@ -830,7 +910,11 @@ class BoucWenUKF:
         If the prediction is not finite (a sigma point's parameters made the
         structure's RK4 unstable), the estimate before the step is kept and
         health bit 2 is set."""
-        status = _ukf_predict(self._ws, self._iw, float(a_g), float(U), dt * self._h)
+        self._predicted(_ukf_predict(self._ws, self._iw, float(a_g), float(U), dt * self._h),
+                        a_g, U, dt)
+
+    def _predicted(self, status: int, a_g: float, U: float, dt: float) -> None:
+        """Act on the status of the predict kernel."""
         if status == _NOT_POSITIVE_DEFINITE:
             self._repair_covariance()
             status = _ukf_predict(self._ws, self._iw, float(a_g), float(U), dt * self._h)
@@ -850,9 +934,11 @@ class BoucWenUKF:
     def update(self, acc: np.ndarray, a_g: float, U: float) -> None:
         """Eqs. A.6-A.8 with the measured accelerations (and z^e, modified observer).
         A non-finite acceleration is refused (health bit 8, no update)."""
+        self._updated(*_ukf_update(self._ws, self._iw, acc, float(a_g), float(U), self._has_z))
+
+    def _updated(self, status: int, health: int, nis: float, m: int) -> None:
+        """Act on the results of the update kernel (m: the measurement rows it used)."""
         s = self.settings
-        status, health, nis, m = _ukf_update(self._ws, self._iw, acc, float(a_g), float(U),
-                                             self._has_z)
         if status == _REFUSED:
             self.health |= HEALTH_MEASUREMENT_REFUSED
             self._has_z = False     # the pseudo-observation needs this step's accelerations
@@ -897,7 +983,20 @@ class BoucWenUKF:
         accelerations measured at t_k + dt. A non-finite measurement is refused:
         prediction only, health flag 8. Returns the health flag of this step."""
         self.health = HEALTH_OK
-        self.propagate(a_g, U, dt)
-        self.correct(acc, a_g, U)
+        if math.isfinite(a_g) and math.isfinite(U):
+            # the common case in one kernel call: predict, then update unless the
+            # prediction needs the repairs of _predicted
+            self._last_inputs = (a_g, U)
+            predicted, *updated = _ukf_step(self._ws, self._iw, np.asarray(acc, dtype=float),
+                                            float(a_g), float(U), dt * self._h, self._has_z)
+            if predicted == _OK:
+                self._prediction_failed = False
+                self._updated(*updated)
+            else:
+                self._predicted(predicted, a_g, U, dt)
+                self.correct(acc, a_g, U)
+        else:
+            self.propagate(a_g, U, dt)
+            self.correct(acc, a_g, U)
         self.steps += 1
         return self.health
