@@ -196,8 +196,8 @@ def _fill_sigma_params(x, L, center, ws, iw, Pb):
 @njit(cache=True)
 def _cholesky_lower(A, scale, L):
     """L lower triangular with L L^T = scale * A (Cholesky-Banachiewicz, row by row,
-    reading only the lower triangle of A); False if scale * A is not positive
-    definite or not finite (a NaN or inf reaches a diagonal pivot). For the filter's
+    reading only the lower triangle of A); False if a pivot is <= 0, the test of the
+    LAPACK potrf that numba called before. For the filter's
     matrices (n <= 18) this beats a LAPACK call through numba and allocates nothing."""
     n = A.shape[0]
     for i in range(n):
@@ -206,7 +206,7 @@ def _cholesky_lower(A, scale, L):
             for q in range(j):
                 s -= L[i, q] * L[j, q]
             if i == j:
-                if not s > 0.0:
+                if s <= 0.0:          # as potrf (a NaN passes, and x- is then refused)
                     return False
                 L[i, i] = math.sqrt(s)
             else:
