@@ -140,7 +140,7 @@ def _abs_power(a, e):
     return a ** e
 
 
-@njit(cache=True, inline="always")   # inlined: a call costs as much as the arithmetic
+@njit(cache=True)
 def _derivative_row(x, a_g, U, p, config, out):
     """dx/dt of one state row ``x`` (11,) with parameters ``p`` (30,) into ``out``."""
     # interstory drifts and rates (y_1 = x_1, y_i = x_i - x_(i-1))

@@ -1,9 +1,10 @@
 """Benchmark (not a test): one estimator step, and FMU start-up cold and warm.
 
-    python benchmarks/bench_estimator.py [--steps N]
+    python benchmarks/bench_estimator.py [--steps N] [--repeats R] [--no-startup]
 
 * the UKF step (predict + update, 18 states, 36 sigma points) in-process, for
-  both observers: median and p99 over N steps of El Centro at 490 Gal;
+  both observers: median and p99 over N steps of El Centro at 490 Gal, R times
+  (on a machine shared with other work the best of R is the figure to quote);
 * the estimator FMU's start-up (load, instantiate, initialise, first step) in
   a fresh process, cold (empty kernel cache: numba compiles) and warm (the
   cache in AMD_COSIM_CACHE survives, as it does between fmpy runs).
@@ -53,11 +54,24 @@ def step_times(observer, n):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=100_000)
+    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--no-startup", action="store_true", help="skip the FMU start-up timing")
     args = ap.parse_args()
+    if args.steps < 1 or args.repeats < 1:
+        ap.error("--steps and --repeats must be >= 1")
     for observer in ("modified", "acceleration"):
-        dts = step_times(observer, args.steps)
-        print(f"UKF step ({observer}, 18 states): median {np.median(dts) * 1e6:.1f} us, "
-              f"p99 {np.percentile(dts, 99) * 1e6:.1f} us over {args.steps} steps")
+        medians, p99s = [], []
+        for _ in range(args.repeats):
+            dts = step_times(observer, args.steps)
+            medians.append(np.median(dts) * 1e6)
+            p99s.append(np.percentile(dts, 99) * 1e6)
+            print(f"UKF step ({observer}, 18 states): median {medians[-1]:.1f} us, "
+                  f"p99 {p99s[-1]:.1f} us over {args.steps} steps", flush=True)
+        if args.repeats > 1:
+            print(f"UKF step ({observer}): best of {args.repeats}: median {min(medians):.1f} us, "
+                  f"p99 {min(p99s):.1f} us")
+    if args.no_startup:
+        return
     fmu = build.ensure_built(build.DEFAULT_OUT, ["estimator"])["estimator"]
     with tempfile.TemporaryDirectory() as cache:
         env = dict(os.environ, AMD_COSIM_CACHE=cache)
