@@ -126,8 +126,9 @@ class PlantModel(NamedTuple):
 # --------------------------------------------------------------------------
 @njit(cache=True, inline="always")
 def _abs_power(a, e):
-    """a ** e for a >= 0: by repeated squaring when e is a whole number in [0, 64]
-    (the paper's n = 5 gives |z|^4 in two multiplications), ``**`` otherwise."""
+    """a ** e for a = |z| >= 0 in the Bouc-Wen law (eq. 6b): by repeated squaring when
+    e is a whole number in [0, 64] (the paper's n = 5: |z|^4 = (|z|^2)^2), ``**``
+    otherwise. The two differ by rounding only; pow costs about 20 times more."""
     if e >= 0.0 and e <= 64.0 and e == np.floor(e):
         k = int(e)
         result = 1.0
