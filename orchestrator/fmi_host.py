@@ -280,6 +280,15 @@ class Component:
         vrs = [self.variable(n).valueReference for n in names]
         self._call("fmi2SetReal", self.slave.setReal, vrs, [float(v) for v in values])
 
+    def reset(self) -> None:
+        """fmi2Reset: back to the state after instantiation (start values as built), so
+        one instance serves many runs; the log and the step-loop buffers are cleared."""
+        self._call("fmi2Reset", self.slave.reset)
+        self.log.clear()
+        self._time = None
+        self._n_in = self._n_out = self._n_int = 0
+        self._merge = None
+
     def terminate(self) -> None:
         """fmi2Terminate (the instance stays allocated: see :meth:`free`)."""
         try:

@@ -227,8 +227,11 @@ def start_values(scenario: Scenario, strategy: str, allow_unstable: bool,
 
 
 def run_strategy(fmus: dict, scenario: Scenario, strategy: str, a_g: np.ndarray, truth: dict,
-                 progress: bool = True, allow_unstable: bool = False, wiring=None) -> Results:
-    """One strategy through the FMUs; ``wiring`` (controllers.resolve) is the chosen controller."""
+                 progress: bool = True, allow_unstable: bool = False, wiring=None,
+                 component=Component, record_extra: dict[str, list[str]] | None = None) -> Results:
+    """One strategy through the FMUs; ``wiring`` (controllers.resolve) is the chosen controller;
+    ``component(fmu, instance)`` makes (or lends) the instances, ``record_extra`` adds
+    outputs to record (the benchmark's criteria)."""
     if strategy not in STRATEGIES:
         raise SystemStructureError(
             f"--strategies: unknown strategy {strategy!r}; available: {', '.join(STRATEGIES)}")
@@ -240,11 +243,14 @@ def run_strategy(fmus: dict, scenario: Scenario, strategy: str, a_g: np.ndarray,
     if unknown:
         raise SystemStructureError(f"--set: no instance {sorted(unknown)[0]!r} "
                                    "(plant, estimator, controller)")
-    comps = [Component(fmus[fmu], inst) for inst, fmu in sysdef.instances]
+    comps = [component(fmus[fmu], inst) for inst, fmu in sysdef.instances]
     sig = signals(a_g, truth)
+    record = {k: list(v) for k, v in sysdef.record.items()}
+    for inst, extra in (record_extra or {}).items():
+        record[inst] = record.get(inst, []) + [n for n in extra if n not in record.get(inst, [])]
     master = Master(comps, sysdef.connections,
                     external={dst: sig[src] for dst, src in sysdef.external.items()},
-                    record=sysdef.record, unconnected_ok=sysdef.left_at_start)
+                    record=record, unconnected_ok=sysdef.left_at_start)
     sv = {k: v for k, v in start_values(scenario, strategy, allow_unstable, wiring=wiring).items()
           if k in names}
     return master.run(sv, scenario.step, scenario.n_steps, progress=progress, label=strategy,
