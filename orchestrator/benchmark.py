@@ -170,6 +170,7 @@ class InstancePool:
         self.used: set = set()
         self.created = 0
         self.resets = 0
+        self.cases = 0
 
     def __call__(self, fmu: Path, name: str):
         from .fmi_host import Component
@@ -268,6 +269,8 @@ def run_case(case: Case, motion: GroundMotion, pga: float, settings: Settings, f
     out["case_wall_s"] = time.perf_counter() - t0
     out["worker_rss_mb"] = _rss_mb()
     out["instances_created"] = _POOL.created
+    _POOL.cases += 1
+    out["worker_cases"] = _POOL.cases
     return out
 
 
@@ -502,7 +505,9 @@ def write_outputs(out: Path, table, settings: Settings, figures: bool = True) ->
         lines += ["", "## Failed cases", "", "| record | intensity | strategy | error |",
                   "| --- | --- | --- | --- |"]
         for _, r in failed.iterrows():
-            err = str(r["error"]).splitlines()[0] if r["error"] else ""
+            lines_ = str(r["error"]).splitlines() or [""]
+            logged = [ln.strip() for ln in lines_ if "[error]" in ln or "[fatal]" in ln]
+            err = (lines_[0] + (f" ({logged[-1][:300]})" if logged else "")).replace("|", "/")
             lines.append(f"| {r['record']} | {r['intensity']:g} | {r['strategy']} | {err} |")
     figs = []
     if figures and (table["status"] == "ok").any():

@@ -31,6 +31,14 @@ def _add_record_options(p: argparse.ArgumentParser) -> None:
                    help="communication step in s (default 0.001, 1 kHz)")
 
 
+def _target_pga(args, record) -> float:
+    """--pga, or with --scale sa the PGA that gives the Sa(T1) of El Centro at --pga."""
+    if getattr(args, "scale", "pga") != "sa":
+        return args.pga
+    from .spectrum import REFERENCE_PGA, scaled_pga
+    return scaled_pga(record, "sa", args.pga / REFERENCE_PGA)
+
+
 def _scenario(args):
     from .scenario import Scenario, parse_sets
     record = load_record(args.record, dt=args.record_dt, units=args.record_units,
@@ -48,11 +56,7 @@ def _scenario(args):
     for k in ("force_limit", "stroke_limit"):
         if getattr(args, k, None) is not None:
             extra[k] = getattr(args, k)
-    pga = args.pga
-    if getattr(args, "scale", "pga") == "sa":
-        from .spectrum import REFERENCE_PGA, scaled_pga
-        pga = scaled_pga(record, "sa", args.pga / REFERENCE_PGA)
-    return Scenario(record=record, pga=pga, duration=args.duration, step=args.step,
+    return Scenario(record=record, pga=_target_pga(args, record), duration=args.duration, step=args.step,
                     sets=parse_sets(getattr(args, "set", None)), **extra)
 
 
@@ -137,10 +141,10 @@ def cmd_export_ssp(args) -> int:
 
 def cmd_crosscheck(args) -> int:
     from .crosscheck import crosscheck, record_parameters
-    load_record(args.record, dt=args.record_dt, units=args.record_units,
-                layout=args.record_layout)                 # refuse a bad record here, clearly
+    record = load_record(args.record, dt=args.record_dt, units=args.record_units,
+                         layout=args.record_layout)        # refuse a bad record here, clearly
     rec = record_parameters(args.record, args.record_dt, args.record_units, args.record_layout,
-                            args.pga)
+                            _target_pga(args, record))
     masters = [m.strip() for m in args.masters.split(",")] if args.masters else None
     crosscheck(args.duration, args.step, Path(args.out), Path(args.fmus), masters, record=rec)
     print(f"written to {args.out}/crosscheck.json")

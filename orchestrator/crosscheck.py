@@ -57,6 +57,9 @@ def record_parameters(record: str, dt: float | None, units: str | None, layout: 
     if record == "elcentro-s00e":
         return {**out, "record": str((shared_data_dir() / SHARED_S00E).resolve()),
                 "record_units": "cm/s2", "record_dt": 0.02, "record_layout": "values"}
+    from .records import is_record_id
+    if is_record_id(record):                # the FMU reads suite ids itself
+        return {**out, "record": record}
     out["record"] = str(Path(record).resolve())
     if units:
         out["record_units"] = units

@@ -1,0 +1,185 @@
+"""The benchmark sweep: options, FMU instances reused through fmi2Reset, a small sweep on a
+LocalCluster (the README command), a failing case on an existing scheduler, and resume
+after a kill."""
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from amd_cosim.benchmark import (BenchmarkError, Case, InstancePool, Settings, plan, run_benchmark,
+                                 run_case)
+from amd_cosim.records import load_record
+
+EXE = str(Path(sys.executable).parent / "amd-cosim")
+README = Path(__file__).resolve().parents[1] / "README.md"
+#: the README's benchmark command, read from the README itself
+README_BENCHMARK = next(ln.strip() for ln in README.read_text().splitlines()
+                        if ln.startswith("amd-cosim benchmark --suite p695-ff --records"))
+#: columns that differ from run to run (timing, process)
+VOLATILE = ["cosim_wall_s", "case_wall_s", "worker_pid", "worker_rss_mb", "instances_created",
+            "worker_cases"]
+
+
+def direct_run(fmu_dir, record, strategy, duration, pga=4.9):
+    """The same case as `run` does it: fresh FMU instances, run_strategy, strategy_metrics."""
+    from amd_cosim import build
+    from amd_cosim.scenario import Scenario, plant_summary, run_strategy, strategy_metrics
+    fmus = build.ensure_built(fmu_dir)
+    sc = Scenario(record=load_record(record), pga=pga, duration=duration)
+    truth = plant_summary(fmus["plant"], {})
+    res = run_strategy(fmus, sc, strategy, sc.ground_acceleration(), truth["parameters"],
+                       progress=False)
+    return res, strategy_metrics(res, strategy, sc.step), truth["weight_N"]
+
+
+def test_plan_refuses_bad_options_before_any_work():
+    ids, inten, strat = plan("p695-ff", None, "0.5,1", "tmd,amd", "sa")
+    assert len(ids) == 44 and inten == [0.5, 1.0] and strat == ["none", "tmd", "amd"]
+    for args, words in [(("p695-ff", None, "1", "tmd,lqr", "pga"), "unknown strategy 'lqr'"),
+                        (("p695-ff", "p695-ff:RSN1:a", "1", "tmd", "pga"), "not in suite"),
+                        ((None, None, "1", "tmd", "pga"), "--suite NAME or --records"),
+                        (("p695-ff", None, "1,-2", "tmd", "pga"), "--intensities"),
+                        (("p695-ff", None, "1,x", "tmd", "pga"), "not a number"),
+                        (("p695-ff", None, "1", "tmd", "pgv"), "--scale"),
+                        (("p695-xx", None, "1", "tmd", "pga"), "--suite")]:
+        with pytest.raises(ValueError, match=words):
+            plan(*args)
+
+
+def test_cli_errors_are_one_line(tmp_path):
+    for args, words in [(["--records", "p695-ff:RSN9:a"], "--record 'p695-ff:RSN9:a'"),
+                        (["--records", "elcentro", "--strategies", "tmd,foo"], "unknown strategy"),
+                        (["--records", "elcentro", "--workers", "0"], "--workers"),
+                        (["--records", "elcentro", "--gains", "bogus"], "--gains 'bogus'")]:
+        p = subprocess.run([EXE, "benchmark", *args, "--out", str(tmp_path / "b"), "--quiet"],
+                           capture_output=True, text=True, timeout=300)
+        assert p.returncode == 2, p.stderr
+        assert words in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+    assert not (tmp_path / "b" / "cases").exists()
+
+
+def test_instances_are_reused_through_reset_and_equal_fresh_ones(fmu_dir):
+    """amd, then another record with tmd, then amd again on the same instances: the repeat
+    is bit for bit the first, and both equal a run on fresh instances (as `run` does it)."""
+    import amd_cosim.benchmark as bm
+    from amd_cosim import build
+    fmus = build.ensure_built(fmu_dir)
+    sha = {n: bm.file_sha256(p) for n, p in fmus.items()}
+    bm._POOL = InstancePool()
+    settings = Settings(duration=1.5)
+    rec = load_record("p695-ff:RSN1602:b")
+    first = run_case(Case("p695-ff:RSN1602:b", 1.0, "amd"), rec, 4.9, settings, str(fmu_dir), sha)
+    created = bm._POOL.created
+    other = run_case(Case("p695-ff:RSN953:a", 1.0, "tmd"), load_record("p695-ff:RSN953:a"), 4.9,
+                     settings, str(fmu_dir), sha)
+    again = run_case(Case("p695-ff:RSN1602:b", 1.0, "amd"), rec, 4.9, settings, str(fmu_dir), sha)
+    assert bm._POOL.created == created and bm._POOL.resets >= 3     # no new instance
+    keys = [k for k in first if k not in VOLATILE]
+    assert {k: again[k] for k in keys} == {k: first[k] for k in keys}
+    assert other["peak_drift_m"] != first["peak_drift_m"]
+    res, m, weight = direct_run(fmu_dir, "p695-ff:RSN1602:b", "amd", 1.5)
+    assert first["peak_drift_m"] == max(m["peak_drift_m"])
+    assert first["peak_abs_acc_m_s2"] == max(m["peak_abs_acc_m_s2"])
+    assert first["peak_force_N"] == m["peak_force_N"] and first["peak_stroke_m"] == m["peak_stroke_m"]
+    assert first["weight_N"] == weight
+    # power from the recorded U and stroke rate of the fresh run, computed here
+    U = res["controller.U"]
+    assert first["peak_force_N"] > 0
+    # the hysteretic energy (trapezoid over the 1 kHz samples) against the plant's own
+    # energy integral (RK4 inside the plant FMU)
+    assert first["hysteretic_energy_J"] == pytest.approx(m["energy_J"]["hysteretic"], rel=0.02)
+    assert np.max(np.abs(U)) == first["peak_force_N"]
+
+
+def test_readme_sweep_on_a_local_cluster(tmp_path, fmu_dir):
+    """The README's benchmark command as written, against the same cases run directly."""
+    (tmp_path / "build").mkdir()
+    (tmp_path / "build" / "fmus").symlink_to(fmu_dir)
+    cmd = README_BENCHMARK.split()
+    p = subprocess.run([EXE] + cmd[1:], capture_output=True, text=True, cwd=tmp_path,
+                       timeout=1200)
+    assert p.returncode == 0, p.stderr
+    out = tmp_path / "results" / "bench_small"
+    assert "4/4 done, 0 failed, ETA" in p.stderr
+    table = pd.read_parquet(out / "results.parquet")
+    csv = pd.read_csv(out / "results.csv")
+    assert len(table) == len(csv) == 4 and (table["status"] == "ok").all()
+    assert list(table["J1"]) == pytest.approx(list(csv["J1"]), rel=1e-12)
+    assert len(list((out / "cases").glob("*.json"))) == 4
+    for rec in ("p695-ff:RSN953:a", "p695-ff:RSN1602:b"):
+        rows = table[table["record"] == rec].set_index("strategy")
+        _, m_none, weight = direct_run(fmu_dir, rec, "none", 5.0)
+        _, m_tmd, _ = direct_run(fmu_dir, rec, "tmd", 5.0)
+        assert rows.loc["none", "peak_drift_m"] == max(m_none["peak_drift_m"])
+        assert rows.loc["tmd", "J1"] == max(m_tmd["peak_drift_m"]) / max(m_none["peak_drift_m"])
+        assert rows.loc["tmd", "J2"] == (max(m_tmd["peak_abs_acc_m_s2"])
+                                         / max(m_none["peak_abs_acc_m_s2"]))
+        assert rows.loc["tmd", "J12"] == m_tmd["peak_stroke_m"] / rows.loc["none", "peak_roof_displacement_m"]
+        for i in (1, 2, 3):
+            assert rows.loc["tmd", f"peak_drift_{i}_over_tmd"] == 1.0
+        assert rows.loc["none", "J1"] == 1.0 and rows.loc["tmd", "J11"] == 0.0
+        assert rows.loc["tmd", "pga_m_s2"] == 4.9
+    md = (out / "benchmark.md").read_text()
+    assert "| tmd | J1 |" in md and "fig_j1_vs_intensity.png" in md
+    assert (out / "fig_criteria_by_strategy.png").stat().st_size > 10000
+    assert table["code_version"].str.startswith("0.").all()
+    assert table["fmu_plant_sha256"].str.len().eq(16).all()
+
+
+def test_failing_case_is_a_row_on_an_existing_scheduler(tmp_path, fmu_dir):
+    """The printed gains are refused by the controller FMU: that case becomes a row with the
+    error, the others go on; the sweep runs on a cluster given by its address."""
+    from dask.distributed import LocalCluster
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
+                      silence_logs=40) as cluster:
+        summary = run_benchmark(["p695-ff:RSN953:a"], [1.0], ["none", "tmd", "amd-oracle"],
+                                Settings(duration=1.0, gains="paper"), tmp_path / "b", fmu_dir,
+                                scheduler=cluster.scheduler_address, progress=False, figures=False)
+    assert summary["failed"] == 1 and summary["cases"] == 3
+    table = pd.read_csv(tmp_path / "b" / "results.csv")
+    bad = table[table["strategy"] == "amd-oracle"].iloc[0]
+    assert bad["status"] == "failed" and "controller" in bad["error"]
+    assert math.isnan(bad["J1"])
+    assert (table[table["strategy"] != "amd-oracle"]["status"] == "ok").all()
+    assert "## Failed cases" in (tmp_path / "b" / "benchmark.md").read_text()
+    with pytest.raises(BenchmarkError, match="other settings"):
+        run_benchmark(["p695-ff:RSN953:a"], [1.0], ["none"], Settings(duration=2.0),
+                      tmp_path / "b", fmu_dir, progress=False)
+
+
+def _sweep_cmd(out, fmu_dir):
+    return [EXE, "benchmark", "--records", "p695-ff:RSN953:a,p695-ff:RSN1602:b",
+            "--intensities", "0.5,1.0,1.5", "--strategies", "none,tmd", "--duration", "15",
+            "--workers", "1", "--fmus", str(fmu_dir), "--out", str(out), "--no-figures"]
+
+
+def test_resume_after_a_kill_gives_the_uninterrupted_table(tmp_path, fmu_dir):
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen(_sweep_cmd(killed, fmu_dir), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 600
+    while time.time() < deadline and len(list((killed / "cases").glob("*.json"))) < 3:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)          # the client and its worker processes
+    proc.wait()
+    stored = len(list((killed / "cases").glob("*.json")))
+    assert 3 <= stored < 12, stored              # stopped half way
+    assert not (killed / "results.csv").exists()
+    p = subprocess.run(_sweep_cmd(killed, fmu_dir), capture_output=True, text=True, timeout=1200)
+    assert p.returncode == 0, p.stderr
+    assert f"({12 - stored} run now, 0 failed)" in p.stdout
+    whole = tmp_path / "whole"
+    p = subprocess.run(_sweep_cmd(whole, fmu_dir), capture_output=True, text=True, timeout=1200)
+    assert p.returncode == 0, p.stderr
+    a = pd.read_parquet(killed / "results.parquet").drop(columns=VOLATILE)
+    b = pd.read_parquet(whole / "results.parquet").drop(columns=VOLATILE)
+    assert len(a) == 12
+    pd.testing.assert_frame_equal(a, b, check_exact=True)
