@@ -28,7 +28,7 @@ VOLATILE = ["cosim_wall_s", "case_wall_s", "worker_pid", "worker_rss_mb", "insta
             "worker_cases"]
 
 
-def direct_run(fmu_dir, record, strategy, duration, pga=4.9):
+def direct_run(fmu_dir, record, strategy, duration, pga=4.9, record_extra=None):
     """The same case as `run` does it: fresh FMU instances, run_strategy, strategy_metrics."""
     from amd_cosim import build
     from amd_cosim.scenario import Scenario, plant_summary, run_strategy, strategy_metrics
@@ -36,7 +36,7 @@ def direct_run(fmu_dir, record, strategy, duration, pga=4.9):
     sc = Scenario(record=load_record(record), pga=pga, duration=duration)
     truth = plant_summary(fmus["plant"], {})
     res = run_strategy(fmus, sc, strategy, sc.ground_acceleration(), truth["parameters"],
-                       progress=False)
+                       progress=False, record_extra=record_extra)
     return res, strategy_metrics(res, strategy, sc.step), truth["weight_N"]
 
 
@@ -85,18 +85,18 @@ def test_instances_are_reused_through_reset_and_equal_fresh_ones(fmu_dir):
     keys = [k for k in first if k not in VOLATILE]
     assert {k: again[k] for k in keys} == {k: first[k] for k in keys}
     assert other["peak_drift_m"] != first["peak_drift_m"]
-    res, m, weight = direct_run(fmu_dir, "p695-ff:RSN1602:b", "amd", 1.5)
+    res, m, weight = direct_run(fmu_dir, "p695-ff:RSN1602:b", "amd", 1.5,
+                                record_extra={"plant": ["damper_velocity"]})
     assert first["peak_drift_m"] == max(m["peak_drift_m"])
     assert first["peak_abs_acc_m_s2"] == max(m["peak_abs_acc_m_s2"])
     assert first["peak_force_N"] == m["peak_force_N"] and first["peak_stroke_m"] == m["peak_stroke_m"]
-    assert first["weight_N"] == weight
-    # power from the recorded U and stroke rate of the fresh run, computed here
-    U = res["controller.U"]
-    assert first["peak_force_N"] > 0
+    assert first["weight_N"] == weight and first["peak_force_N"] > 0
+    # actuator power from the fresh run's U and stroke rate, computed here
+    power = np.abs(res["controller.U"] * res["plant.damper_velocity"])
+    assert first["peak_power_W"] == np.max(power) and first["mean_power_W"] == np.mean(power)
     # the hysteretic energy (trapezoid over the 1 kHz samples) against the plant's own
     # energy integral (RK4 inside the plant FMU)
     assert first["hysteretic_energy_J"] == pytest.approx(m["energy_J"]["hysteretic"], rel=0.02)
-    assert np.max(np.abs(U)) == first["peak_force_N"]
 
 
 def test_readme_sweep_on_a_local_cluster(tmp_path, fmu_dir):
