@@ -67,6 +67,7 @@ class Settings:
     force_limit: float = 0.0
     stroke_limit: float = 0.0
     sets: dict = field(default_factory=dict)
+    controller: str = "mrsmc"          # of the amd strategy: controllers.py name or a .fmu path
 
     def key(self) -> dict:
         return json.loads(json.dumps(asdict(self), sort_keys=True))
@@ -234,21 +235,23 @@ def run_case(case: Case, motion: GroundMotion, pga: float, settings: Settings, f
                         sets={k: dict(v) for k, v in settings.sets.items()},
                         gains=settings.gains, observer=settings.observer,
                         noise_rms=settings.noise_rms, force_limit=settings.force_limit,
-                        stroke_limit=settings.stroke_limit)
+                        stroke_limit=settings.stroke_limit, controller=settings.controller)
     p = _plant_parameters(fmus["plant"], scenario.sets.get("plant", {}))
     truth = {"k_1": p["k_1"], "k_2": p["k_2"], "k_3": p["k_3"], "alpha": p["alpha_3"],
              "A": p["A_3"], "beta": p["beta_3"], "gamma": p["gamma_3"]}
     a_g = scenario.ground_acceleration()
     out = {"worker_pid": os.getpid(), "fmu_sha256": {n: fmu_sha[n] for n in fmus}}
     try:
+        from .controllers import resolve
         res = run_strategy(fmus, scenario, case.strategy, a_g, truth, progress=False,
-                           component=_POOL, record_extra=CRITERIA_RECORD)
+                           wiring=resolve(settings.controller, fmus), component=_POOL,
+                           record_extra=CRITERIA_RECORD)
     except MasterError as exc:
         raise RuntimeError(f"stopped after {exc.partial.steps_done} steps: {exc}") from None
     stopped = res.extra.get("stopped")
     if stopped is not None:
         hint = ""
-        if case.strategy != "none" and "controller" in res.data:
+        if settings.controller == "mrsmc" and "controller" in res.data:
             hint = f" (gains: {gain_diagnosis(scenario, fmus).get('refusal', 'stable')})"
         raise RuntimeError(f"diverged at {stopped['time_s']:.3f} s: {stopped['reason']}{hint}")
     col = lambda n: res[f"plant.{n}"]          # noqa: E731
@@ -357,6 +360,7 @@ def run_benchmark(records: list[str], intensities: list[float], strategies: list
     motions = {r: load_record(r) for r in records}           # a bad id fails here, first
     scenario_check(settings)
     fmus = build.ensure_built(fmu_dir)
+    _check_controller(settings, fmus, strategies)
     shas = {n: file_sha256(p) for n, p in fmus.items()}
     version = code_version()
     period = first_period()
@@ -410,13 +414,31 @@ def run_benchmark(records: list[str], intensities: list[float], strategies: list
 
 def scenario_check(settings: Settings) -> None:
     """Refuse bad settings before any work (the same checks as run)."""
+    from .controllers import lookup
     from .scenario import Scenario
+    spec, _ = lookup(settings.controller)           # an unknown name or a missing file
     if not (settings.duration > 0 and math.isfinite(settings.duration)):
         raise BenchmarkError(f"--duration {settings.duration!r}: must be a positive number of seconds")
     unknown = set(settings.sets) - {"plant", "estimator", "controller"}
     if unknown:
         raise BenchmarkError(f"--set: no instance {sorted(unknown)[0]!r} (plant, estimator, controller)")
-    Scenario(record=None, gains=settings.gains).gain_values          # a bad gain-set name
+    if spec is not None and spec.name == "mrsmc":
+        Scenario(record=None, gains=settings.gains).gain_values      # a bad gain-set name
+
+
+def _check_controller(settings: Settings, fmus: dict, strategies: list[str]) -> None:
+    """The controller's wiring, gains and limits, refused here as run refuses them."""
+    from .controllers import resolve
+    from .scenario import Scenario, controller_start_values, system_for, uses_mrsmc
+    wiring = resolve(settings.controller, fmus)
+    if not uses_mrsmc(wiring):
+        for s in strategies:
+            system_for(s, controller=wiring)             # amd-oracle needs the MRSMC
+        controller_start_values(Scenario(record=None, gains=settings.gains,
+                                         force_limit=settings.force_limit,
+                                         stroke_limit=settings.stroke_limit,
+                                         sets={k: dict(v) for k, v in settings.sets.items()},
+                                         controller=settings.controller), wiring)
 
 
 # ------------------------------------------------------------------ the table

@@ -208,7 +208,7 @@ def cmd_benchmark(args) -> int:
     settings = Settings(duration=args.duration, step=args.step, scale=args.scale,
                         gains=args.gains, observer=args.observer, noise_rms=args.noise,
                         force_limit=args.force_limit, stroke_limit=args.stroke_limit,
-                        sets=parse_sets(args.set))
+                        sets=parse_sets(args.set), controller=args.controller)
     out = Path(args.out)
     summary = run_benchmark(records, intensities, strategies, settings, out, Path(args.fmus),
                             workers=args.workers, scheduler=args.scheduler,
@@ -346,7 +346,10 @@ def make_parser() -> argparse.ArgumentParser:
                    help="comma list of the strategies of run (none is always added)")
     p.add_argument("--duration", type=float, default=100.0, help="run length in s (default 100)")
     p.add_argument("--step", type=float, default=0.001, help="communication step in s")
-    p.add_argument("--gains", default="default", help="MRSMC gain set (default, paper)")
+    p.add_argument("--controller", default="mrsmc",
+                   help="controller of the amd strategy, as for run: mrsmc, lqg or a .fmu path "
+                        "(a path every worker sees)")
+    p.add_argument("--gains", default="default", help="gain set of the controller, as for run")
     p.add_argument("--observer", default="modified", choices=["modified", "acceleration"])
     p.add_argument("--noise", type=float, default=0.05, help="sensor-noise RMS in m/s2")
     p.add_argument("--force-limit", type=float, default=0.0, help="actuator force limit (N, 0: none)")

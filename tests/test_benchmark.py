@@ -183,3 +183,27 @@ def test_resume_after_a_kill_gives_the_uninterrupted_table(tmp_path, fmu_dir):
     b = pd.read_parquet(whole / "results.parquet").drop(columns=VOLATILE)
     assert len(a) == 12
     pd.testing.assert_frame_equal(a, b, check_exact=True)
+
+
+def test_a_controller_plug_in_runs_in_the_sweep(fmu_dir):
+    """--controller lqg (the controller registry): the amd case equals a direct run with it."""
+    import amd_cosim.benchmark as bm
+    from amd_cosim import build
+    from amd_cosim.controllers import resolve
+    from amd_cosim.scenario import Scenario, plant_summary, run_strategy, strategy_metrics
+    fmus = build.ensure_built(fmu_dir)
+    sha = {n: bm.file_sha256(p) for n, p in fmus.items()}
+    rec = load_record("p695-ff:RSN953:a")
+    row = run_case(Case("p695-ff:RSN953:a", 1.0, "amd"), rec, 4.9,
+                   Settings(duration=1.0, controller="lqg"), str(fmu_dir), sha)
+    sc = Scenario(record=rec, pga=4.9, duration=1.0, controller="lqg")
+    res = run_strategy(fmus, sc, "amd", sc.ground_acceleration(),
+                       plant_summary(fmus["plant"], {})["parameters"], progress=False,
+                       wiring=resolve("lqg", fmus))
+    m = strategy_metrics(res, "amd", sc.step)
+    assert row["peak_force_N"] == m["peak_force_N"] > 0
+    assert row["peak_drift_m"] == max(m["peak_drift_m"])
+    p = subprocess.run([EXE, "benchmark", "--records", "elcentro", "--controller", "nope",
+                        "--fmus", str(fmu_dir), "--out", "unused", "--quiet"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2 and "--controller" in p.stderr and len(p.stderr.strip().splitlines()) == 1
