@@ -12,10 +12,10 @@ from .modal import (damper_from_design, natural_frequencies, optimum_damper,
                     optimum_damper_ratios, shear_stiffness_matrix)
 from .dynamics import (DISPLACEMENT, HAVE_NUMBA, HYSTERETIC, N_PARAM, N_STATE, PARAM,
                        STROKE, STROKE_RATE, VELOCITY, PlantModel, RK4Integrator,
-                       energy_rates, hysteretic_state_from_equilibrium, interstory_drift,
+                       endstop_force, energy_rates, hysteretic_state_from_equilibrium, interstory_drift,
                        parameter_vector, rk4_step,
                        state_derivative)
-from .simulation import ENERGY_NAMES, N_RESPONSE, RESPONSE, PlantSimulator, simulate
+from .simulation import ENERGY_NAMES, N_RESPONSE, RESPONSE, Actuator, PlantSimulator, simulate
 
 from .estimation import (HEALTH_COVARIANCE_REPAIRED, HEALTH_INNOVATION_INCONSISTENT,
                          HEALTH_MEASUREMENT_REFUSED, HEALTH_OK, HEALTH_OUT_OF_BOUNDS,
@@ -23,8 +23,10 @@ from .estimation import (HEALTH_COVARIANCE_REPAIRED, HEALTH_INNOVATION_INCONSIST
                          equivalent_parameters, identifiable_combinations, MerweScaledSigmaPoints,
                          ObserverSettings, SymmetricSigmaPoints, parse_known)
 
-from .control import (GAIN_SETS, MRSMC, SAT_FORCE, SAT_STROKE, GainSet, UnstableGainsError,
-                      control_authority, effective_top_mass, zero_dynamics_eigenvalues)
+from .control import (DESIGN_LIMITS, GAIN_SETS, MIN_ZERO_DYNAMICS_DAMPING, MRSMC, SAT_FORCE,
+                      SAT_STROKE, GainSet, UnstableGainsError, control_authority,
+                      effective_top_mass, gains_for_limits, modes, zero_dynamics_eigenvalues,
+                      zero_dynamics_matrix)
 from .actuator import limit_force
 from .lqg import (LQGController, LQGDesign, LQGWeights, LinearModel, design_lqg, discretise,
                   kanai_tajimi, linear_model)

@@ -45,6 +45,17 @@ b < 0 (x_4 counted the other way in e) m_eff > m_3 and the zero dynamics are
 those of a heavier, damped frame: stable. :func:`zero_dynamics_eigenvalues`
 computes the eigenvalues of the linearised zero dynamics (initial tangent
 stiffness), and :class:`MRSMC` refuses unstable gains unless told otherwise.
+
+The practical surface (issue 10; docs/controller.md)
+----------------------------------------------------
+With the washout T_w > 0 the floor-3 error is tracked relative to the
+building's slowly varying equilibrium (h = q - qbar, dqbar/dt = (q - qbar)/T_w,
+q = x_3 - w_1 x_m3), so a residual plastic drift demands no static force; with
+the lag T_f > 0, e = a f + b (x_4 - w_2 x_m4) with df/dt = (h - f)/T_f, whose
+second derivative holds no acceleration: U then reaches dS/dt only through
+ddx_4 (the factor c_q = 0 in eq. 14) and the zero dynamics gain damping
+(:func:`zero_dynamics_matrix`, :func:`modes`). The stroke limit is a hard
+braking-curve constraint (:meth:`MRSMC._stroke_constraint`).
 """
 from __future__ import annotations
 
@@ -53,7 +64,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .actuator import SAT_FORCE, SAT_STROKE, check_limits, limit_force
+from .actuator import SAT_FORCE, SAT_STROKE, check_limits
 from .dynamics import (N_STATE, PARAM, PlantModel, RK4Integrator, _KA, _CA, _M, _MA,
                        _derivative_row, njit)
 from .modal import shear_stiffness_matrix
@@ -76,6 +87,10 @@ class GainSet:
     w2: float
     D: float
     sharpness: float = 10.0
+    #: washout time constant T_w (s) of the floor-3 error (0: none, the paper's surface)
+    T_w: float = 0.0
+    #: lag (first-order filter) time constant T_f (s) of the floor-3 error (0: none)
+    T_f: float = 0.0
 
     def validate(self) -> "GainSet":
         for name, v in asdict(self).items():
@@ -92,6 +107,10 @@ class GainSet:
             raise ParameterError(f"D = {self.D!r}: the switching gain must be >= 0")
         if self.sharpness <= 0:
             raise ParameterError(f"sharpness = {self.sharpness!r}: must be > 0 (s/m)")
+        for name in ("T_w", "T_f"):
+            if getattr(self, name) < 0:
+                raise ParameterError(f"{name} = {getattr(self, name)!r}: a filter time constant "
+                                     "must be >= 0 (s; 0: no filter)")
         return self
 
 
@@ -99,35 +118,135 @@ class GainSet:
 GAIN_SETS = {
     "paper": GainSet(C_c=2.0, a=3.0, b=0.1, w1=0.5, w2=5.0, D=4.9, sharpness=1.0),
     "default": GainSet(C_c=2.0, a=3.0, b=-0.1, w1=0.5, w2=5.0, D=4.9, sharpness=10.0),
+    # washout and lag of the floor-3 error (no static force, damped zero dynamics), designed
+    # for |U| <= 1 MN and |x_4| <= 0.7 m (DESIGN_LIMITS; docs/controller.md)
+    "practical": GainSet(C_c=3.34, a=3.1, b=-0.0693, w1=0.88, w2=2.54, D=4.73, sharpness=8.9,
+                         T_w=3.0, T_f=0.1),
 }
 
 
+#: gain sets designed for actuator limits: name -> (force limit N, stroke limit m)
+DESIGN_LIMITS = {"practical": (1.0e6, 0.7)}
+
+
+def gains_for_limits(force_limit: float = math.inf, stroke_limit: float = math.inf) -> str:
+    """The name of the :data:`GAIN_SETS` entry for an actuator with these limits (inf: none).
+
+    Unlimited: ``default`` (the paper's case). Otherwise the set designed for
+    the largest limits that the given ones allow (its design force and stroke
+    both within them); if the limits are below every design, the most modest
+    design (the controller's hard limits and the plant's then still hold, but
+    the gains were not designed for them: ``amd-cosim tune`` is the remedy).
+    """
+    for name, v in (("force_limit", force_limit), ("stroke_limit", stroke_limit)):
+        if not v > 0:
+            raise ParameterError(f"{name} = {v!r}: must be > 0 (inf: unlimited)")
+    if math.isinf(force_limit) and math.isinf(stroke_limit):
+        return "default"
+    fitting = [(f, x, n) for n, (f, x) in DESIGN_LIMITS.items()
+               if f <= force_limit * (1 + 1e-9) and x <= stroke_limit * (1 + 1e-9)]
+    if fitting:
+        return max(fitting)[2]
+    return min((f, x, n) for n, (f, x) in DESIGN_LIMITS.items())[2]
+
+
 def effective_top_mass(model: PlantModel, gains: GainSet) -> float:
-    """m_3 + m_a (1 - a/b): the mass of floor 3 plus damper on the surface S = 0."""
+    """m_3 + m_a (1 - a/b): the mass of floor 3 plus damper on the surface S = 0
+    (m_3 + m_a with the lag T_f > 0, see :func:`zero_dynamics_matrix`)."""
+    if gains.T_f > 0:
+        return float(model.structure.m[2] + model.damper.m_a)
     return float(model.structure.m[2] + model.damper.m_a * (1.0 - gains.a / gains.b))
 
 
 def control_authority(model: PlantModel, gains: GainSet) -> float:
-    """a - b (1 + m_3/m_a): the factor of (U - F_d) in m_s dS/dt (eq. 13); must not vanish."""
-    return float(gains.a - gains.b * (1.0 + model.structure.m[2] / model.damper.m_a))
+    """a - b (1 + m_3/m_a): the factor of (U - F_d) in m_s dS/dt (eq. 13); must not vanish.
+    With the lag T_f > 0 the floor-3 error carries no acceleration: -b (1 + m_3/m_a)."""
+    c_q = 0.0 if gains.T_f > 0 else 1.0
+    return float(c_q * gains.a - gains.b * (1.0 + model.structure.m[2] / model.damper.m_a))
+
+
+def zero_dynamics_matrix(model: PlantModel, gains: GainSet) -> np.ndarray:
+    """State matrix of the linearised zero dynamics on S = 0 (reference and a_g at rest).
+
+    Adding the floor-3 and damper equations cancels the damper force and U:
+    m_3 ddx_3 + m_a (ddx_3 + ddx_4) = -F_3 - (m_3 + m_a) a_g. On S = 0 the error
+    decays (de/dt = -C_c e), so the damper is slaved to x_4 = -r f (r = a/b,
+    f the floor-3 error: f = h = x_3 - qbar, qbar the washout state with
+    dqbar/dt = (x_3 - qbar)/T_w (qbar = 0 without washout), or with the lag
+    T_f > 0 the state f with df/dt = (h - f)/T_f). Hence
+
+        (m_3 + m_a) ddx_3 = -F_3 + r m_a ddf.
+
+    Without the lag ddf = ddx_3 - ddqbar, and floor 3 moves with the mass
+    m_eff = m_3 + m_a (1 - r) plus a dashpot r m_a / T_w and a weak spring
+    -r m_a / T_w^2 towards qbar (from ddqbar = (dx_3 - dqbar)/T_w). With the
+    lag, ddf = (dh - df)/T_f holds no acceleration: floor 3 keeps its mass
+    m_3 + m_a and r m_a ddf acts as a frequency-dependent spring and dashpot
+    (damping r m_a T_f omega^2 at low frequency when r < 0).
+    States: x_1..x_3, dx_1..dx_3, then qbar (T_w > 0), then f (T_f > 0).
+    """
+    s = model.structure
+    m_a, r, T_w, T_f = model.damper.m_a, gains.a / gains.b, gains.T_w, gains.T_f
+    n = 6 + (T_w > 0) + (T_f > 0)
+    iq, jf = 6, 6 + (T_w > 0)
+    K = shear_stiffness_matrix(s.initial_stiffness)
+    C = shear_stiffness_matrix(s.c)
+    A = np.zeros((n, n))
+    A[0:3, 3:6] = np.eye(3)
+    force = np.zeros((3, n))                  # story forces on floors 1..3 as rows over the state
+    force[:, 0:3], force[:, 3:6] = -K, -C
+    # h, dh and the known part of ddh as rows over the state
+    h, dh, ddh = np.zeros(n), np.zeros(n), np.zeros(n)
+    h[2], dh[5] = 1.0, 1.0
+    if T_w > 0:
+        dqbar = np.zeros(n)
+        dqbar[2], dqbar[iq] = 1.0 / T_w, -1.0 / T_w
+        h[iq] = -1.0
+        dh = dh - dqbar
+        ddh = -(dh) / T_w
+        A[iq] = dqbar
+    top = s.m[2] + m_a
+    if T_f > 0:
+        f = np.zeros(n)
+        f[jf] = 1.0
+        df = (h - f) / T_f
+        A[jf] = df
+        force[2] += r * m_a * (dh - df) / T_f
+    else:
+        top -= r * m_a                        # m_eff: the r m_a ddx_3 term moves to the left
+        force[2] += r * m_a * ddh
+    masses = np.array([s.m[0], s.m[1], top])
+    A[3:6] = force / masses[:, None]
+    return A
 
 
 def zero_dynamics_eigenvalues(model: PlantModel, gains: GainSet) -> np.ndarray:
-    """Eigenvalues (1/s) of the linearised zero dynamics on S = 0.
+    """Eigenvalues (1/s) of the linearised zero dynamics on S = 0
+    (:func:`zero_dynamics_matrix`), and the error's own -C_c."""
+    return np.concatenate([np.linalg.eigvals(zero_dynamics_matrix(model, gains)), [-gains.C_c]])
 
-    Adding the floor-3 and damper equations cancels the damper force and U:
-    m_3 ddx_3 + m_a (ddx_3 + ddx_4) = -F_3 - (m_3 + m_a) a_g. With the damper
-    slaved to x_4 = -(a/b) x_3 + (reference terms), floors 1..3 move with the
-    mass matrix diag(m_1, m_2, m_eff) on the frame's dashpots and initial
-    tangent stiffness; the error itself decays as de/dt = -C_c e.
-    """
-    s = model.structure
-    m = np.array([s.m[0], s.m[1], effective_top_mass(model, gains)])
-    K = shear_stiffness_matrix(s.initial_stiffness)
-    C = shear_stiffness_matrix(s.c)
-    Minv = np.diag(1.0 / m)
-    A = np.block([[np.zeros((3, 3)), np.eye(3)], [-Minv @ K, -Minv @ C]])
-    return np.concatenate([np.linalg.eigvals(A), [-gains.C_c]])
+
+def modes(eigenvalues: np.ndarray) -> list[dict]:
+    """Frequency (Hz) and damping ratio of every mode: one entry per complex pair
+    (zeta = -Re/|lambda|) and per real eigenvalue (frequency 0, zeta 1 if it decays,
+    -1 if it grows), sorted by frequency."""
+    out = []
+    for lam in eigenvalues:
+        if lam.imag < -1e-9 * max(1.0, abs(lam)):
+            continue                          # the conjugate of a pair already listed
+        mag = abs(lam)
+        if abs(lam.imag) <= 1e-9 * max(1.0, mag):
+            out.append({"eigenvalue": [float(lam.real), 0.0], "frequency_hz": 0.0,
+                        "damping_ratio": 1.0 if lam.real < 0 else -1.0})
+        else:
+            out.append({"eigenvalue": [float(lam.real), float(lam.imag)],
+                        "frequency_hz": float(mag / (2 * math.pi)),
+                        "damping_ratio": float(-lam.real / mag)})
+    return sorted(out, key=lambda m: m["frequency_hz"])
+
+
+#: below this damping ratio of a zero-dynamics mode the controller warns
+MIN_ZERO_DYNAMICS_DAMPING = 0.05
 
 
 @njit(cache=True)
@@ -137,26 +256,54 @@ def _sat(S, kappa):
 
 @njit(cache=True)
 def _control_law(x, p3, ref, ref_dot, a_g, C_c, a, b, w1, w2, D, kappa, m_s, m_a, k_a, c_a,
-                 out):
-    """Eq. 14 (typos corrected) for one estimated state ``x`` (11).
+                 qbar, T_w, f_lag, T_f, out):
+    """Eq. 14 (typos corrected; washout and lag of the floor-3 error added) for one
+    estimated state ``x`` (11).
 
     ``p3`` = (c_3, alpha k_3, (1 - alpha) k_3 Dy_3) of story 3 from the estimates;
     ``ref``/``ref_dot`` the reference model's state and derivative (11).
-    Writes out = [U, S, e, de/dt, G] (U before limits).
+    q = x_3 - w_1 x_m3; h = q - qbar its washout (dqbar/dt = (q - qbar)/T_w; h = q
+    when T_w = 0); f the floor-3 error in e: f = h, or with T_f > 0 the lagged
+    f_lag (df/dt = (h - f)/T_f). Writes out = [U, S, e, de/dt, G] (U before limits).
     """
-    e = a * (x[2] - w1 * ref[2]) + b * (x[3] - w2 * ref[3])
-    de = a * (x[6] - w1 * ref[6]) + b * (x[7] - w2 * ref[7])
+    q = x[2] - w1 * ref[2]
+    dq = x[6] - w1 * ref[6]
+    h, dh, ddh_known = q, dq, 0.0          # ddh = ddq + ddh_known
+    if T_w > 0.0:
+        dqbar = (q - qbar) / T_w
+        h = q - qbar
+        dh = dq - dqbar
+        ddh_known = -(dq - dqbar) / T_w
+    if T_f > 0.0:                          # f'' = (dh - df)/T_f: no ddq, hence no U, no a_g
+        f, df = f_lag, (h - f_lag) / T_f
+        c_q, ddf_known = 0.0, (dh - (h - f_lag) / T_f) / T_f
+    else:
+        f, df = h, dh
+        c_q, ddf_known = 1.0, ddh_known
+    e = a * f + b * (x[3] - w2 * ref[3])
+    de = a * df + b * (x[7] - w2 * ref[7])
     S = C_c * e + de
     G = -(p3[0] * (x[6] - x[5]) + p3[1] * (x[2] - x[1]) + p3[2] * x[10])
     F_d = k_a * x[3] + c_a * x[7]
-    authority = a - b * (1.0 + m_s / m_a)
-    U = F_d + (m_s * C_c * de - a * w1 * m_s * ref_dot[6] - b * w2 * m_s * ref_dot[7]
-               + (a - b) * G + a * m_s * D * _sat(S, kappa)) / authority
+    authority = c_q * a - b * (1.0 + m_s / m_a)
+    U = F_d + (m_s * C_c * de + a * m_s * ddf_known - c_q * a * w1 * m_s * ref_dot[6]
+               - b * w2 * m_s * ref_dot[7] + (c_q * a - b) * G
+               + a * m_s * D * _sat(S, kappa)) / authority
     out[0] = U
     out[1] = S
     out[2] = e
     out[3] = de
     out[4] = G
+
+
+#: the stroke constraint stops the damper before this share of stroke_limit
+STROKE_MARGIN = 0.95
+#: share of the force limit's deceleration the braking curve plans with
+BRAKING_SHARE = 0.5
+#: braking deceleration (m/s2) planned with when the force is unlimited
+UNLIMITED_BRAKING = 10.0
+#: gain (1/s) pulling the outward speed onto the braking curve
+STROKE_PULL = 30.0
 
 
 class MRSMC:
@@ -165,13 +312,16 @@ class MRSMC:
     ``nominal`` is the controller's model of the structure (the reference model
     uses it with U = 0 and its own hysteretic states; the law uses the damper
     and m_3 from it, and c_3, k_3, alpha, Dy_3 from the estimates passed to
-    :meth:`step`). ``force_limit`` (N) clips U; ``stroke_limit`` (m) stops U
-    from pushing the damper further out once |x_4| exceeds it.
+    :meth:`step`). ``force_limit`` (N) clips U; ``stroke_limit`` (m) is a hard
+    constraint (:meth:`_stroke_constraint`): U never drives the damper faster
+    outwards than it can be stopped before ``STROKE_MARGIN`` x stroke_limit.
+    Zero-dynamics modes with a damping ratio below ``min_damping`` are listed in
+    :attr:`warnings`; unstable ones are refused unless ``allow_unstable``.
     """
 
     def __init__(self, nominal: PlantModel, gains: GainSet, force_limit: float = math.inf,
                  stroke_limit: float = math.inf, allow_unstable: bool = False,
-                 substeps: int = 1):
+                 substeps: int = 1, min_damping: float = MIN_ZERO_DYNAMICS_DAMPING):
         self.gains = gains.validate()
         check_limits(nominal, force_limit, stroke_limit)
         self.model = nominal
@@ -187,6 +337,20 @@ class MRSMC:
         self.stable = bool(np.all(self.eigenvalues.real < 0))
         if not self.stable and not allow_unstable:
             raise UnstableGainsError(self.instability_message())
+        self.modes = modes(self.eigenvalues)
+        self.warnings = [
+            f"zero-dynamics mode at {m['frequency_hz']:.3g} Hz has damping ratio "
+            f"{m['damping_ratio']:.3g} < {min_damping:g}: after the strong motion it rings"
+            for m in self.modes if self.stable and m["damping_ratio"] < min_damping]
+        # washout state qbar and the stroke constraint's braking deceleration (m/s2)
+        self.qbar = 0.0
+        self.f_lag = 0.0
+        self._decay = self._decay_f = 0.0
+        self._dt = None
+        kappa_u = 1.0 / nominal.damper.m_a + 1.0 / nominal.structure.m[2]
+        self.braking = (BRAKING_SHARE * self.force_limit * kappa_u
+                        if math.isfinite(self.force_limit) else UNLIMITED_BRAKING)
+        self._kappa_u = kappa_u
         # reference model: the TMD structure with U = 0, nominal parameters
         ref_model = nominal._replace(configuration=Configuration.TMD)
         self._p_ref = ref_model.parameters()
@@ -220,6 +384,18 @@ class MRSMC:
         from the estimated state ``x_est`` (11) and the estimates alpha, k_3."""
         self._ref_integrator.step(self.ref, a_g, 0.0, self._p_ref, dt)
         self.a_g = a_g
+        g = self.gains
+        if dt != self._dt:
+            self._dt = dt
+            self._decay = math.exp(-dt / g.T_w) if g.T_w > 0 else 0.0
+            self._decay_f = math.exp(-dt / g.T_f) if g.T_f > 0 else 0.0
+        # the filter states, exact for their inputs held over dt
+        h = x_est[2] - g.w1 * self.ref[2]
+        if g.T_w > 0:
+            self.qbar = h + self._decay * (self.qbar - h)
+            h -= self.qbar
+        if g.T_f > 0:
+            self.f_lag = h + self._decay_f * (self.f_lag - h)
         return self.compute(x_est, alpha, k_3, a_g)
 
     def compute(self, x_est: np.ndarray, alpha: float, k_3: float, a_g: float) -> float:
@@ -231,14 +407,47 @@ class MRSMC:
         self._p3[2] = (1.0 - alpha) * k_3 * self._Dy3
         m_s, m_a, k_a, c_a = self._consts
         _control_law(x_est, self._p3, self.ref, self.ref_dot, a_g, g.C_c, g.a, g.b, g.w1, g.w2,
-                     g.D, g.sharpness, m_s, m_a, k_a, c_a, self._out)
+                     g.D, g.sharpness, m_s, m_a, k_a, c_a, self.qbar, g.T_w, self.f_lag, g.T_f,
+                     self._out)
         U = self._out[0]
         self.U_unlimited = U
-        U, flag = limit_force(U, x_est[3], x_est[7], k_a, c_a, self.force_limit,
-                              self.stroke_limit)
+        flag = 0
+        if math.isfinite(self.stroke_limit):
+            U_max = self._stroke_constraint(x_est[3], x_est[7], self._out[4], k_a, c_a, m_s)
+            if (U - U_max) * (1.0 if x_est[3] >= 0 else -1.0) > 0:
+                U = U_max
+                flag |= SAT_STROKE
+        if abs(U) > self.force_limit:
+            U = math.copysign(self.force_limit, U)
+            flag |= SAT_FORCE
         self.U = U
         self.saturation = flag
         return U
+
+    def _stroke_constraint(self, x4: float, v4: float, G: float, k_a: float, c_a: float,
+                           m_s: float) -> float:
+        """The most outward U (N) the stroke allows: a braking curve.
+
+        With s = sign(x_4) and the outward speed v = s dx_4, the damper can still
+        stop before x_lim = STROKE_MARGIN stroke_limit with the deceleration
+        a_b = BRAKING_SHARE force_limit (1/m_a + 1/m_3) if v <= v_max(x) =
+        sqrt(2 a_b (x_lim - |x_4|)). The outward acceleration is capped at
+        a_max = -a_b v / v_max + k_v (v_max - v) (the braking curve's own
+        slope plus a pull onto it); from eq. 8, s ddx_4 = -s G/m_3 + s (U - F_d)
+        (1/m_a + 1/m_3), so U <= F_d + s (a_max + s G/m_3) / (1/m_a + 1/m_3) in
+        the outward sense. Beyond x_lim, v_max = 0: the constraint pushes back.
+        """
+        s = 1.0 if x4 >= 0 else -1.0
+        room = STROKE_MARGIN * self.stroke_limit - s * x4
+        v_max = math.sqrt(2.0 * self.braking * room) if room > 0 else 0.0
+        v = s * v4
+        a_max = STROKE_PULL * (v_max - v)
+        if v > 0:
+            a_max -= self.braking * min(1.0, v / v_max) if v_max > 0 else self.braking
+        if room < 0:
+            a_max += STROKE_PULL ** 2 * room
+        F_d = k_a * x4 + c_a * v4
+        return F_d + s * (a_max + s * G / m_s) / self._kappa_u
 
     @property
     def sliding_surface(self) -> float:

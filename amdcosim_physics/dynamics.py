@@ -13,7 +13,8 @@ Parameter-vector layout
 -----------------------
 The model parameters travel as one float vector of ``N_PARAM = 30`` entries
 (named slices in :data:`PARAM`): m_1..3, c_1..3, k_1..3, Dy_1..3, n_1..3,
-alpha_1..3, A_1..3, beta_1..3, gamma_1..3, m_a, k_a, c_a. A batch of states
+alpha_1..3, A_1..3, beta_1..3, gamma_1..3, m_a, k_a, c_a, and the end-stops
+stroke_max, k_stop, c_stop (``N_PARAM = 33``; stroke_max = 0: no end-stops). A batch of states
 ``(B, 11)`` is paired with either one parameter vector ``(30,)`` or one per
 state ``(B, 30)``: the estimator propagates all its sigma points at once, each
 with its own k, alpha, A, beta, gamma, through the very same right-hand side.
@@ -22,13 +23,15 @@ Free-body diagrams (SI, relative coordinates, a_g the ground acceleration)
 ---------------------------------------------------------------------------
 Interstory drift y_1 = x_1, y_2 = x_2 - x_1, y_3 = x_3 - x_2, and the story
 force (eq. 6a per story) F_i = c_i dy_i + alpha_i k_i y_i + (1 - alpha_i) k_i Dy_i z_i.
-The damper force on the damper mass is -(k_a x_4 + c_a dx_4) + U; floor 3
+The damper force on the damper mass is -(k_a x_4 + c_a dx_4) + U + f_stop; floor 3
 receives its reaction (eq. 5 and the f_c vector of eq. 6a)::
 
     m_1 (ddx_1 + a_g) = -F_1 + F_2
     m_2 (ddx_2 + a_g) = -F_2 + F_3
-    m_3 (ddx_3 + a_g) = -F_3 + k_a x_4 + c_a dx_4 - U                      (eq. 7)
-    m_a (ddx_3 + ddx_4 + a_g) = -k_a x_4 - c_a dx_4 + U                      (eq. 5)
+    m_3 (ddx_3 + a_g) = -F_3 + k_a x_4 + c_a dx_4 - U - f_stop               (eq. 7)
+    m_a (ddx_3 + ddx_4 + a_g) = -k_a x_4 - c_a dx_4 + U + f_stop             (eq. 5)
+
+f_stop is the end-stop force (zero inside +-stroke_max, see :func:`endstop_force`).
 
 Eliminating ddx_3 from the last line gives the paper's eq. 8. The hysteretic
 state follows the standard Bouc-Wen law (eq. 6b with the factor z_i restored
@@ -76,15 +79,16 @@ PARAM = {
     "m": slice(0, 3), "c": slice(3, 6), "k": slice(6, 9), "Dy": slice(9, 12),
     "n": slice(12, 15), "alpha": slice(15, 18), "A": slice(18, 21),
     "beta": slice(21, 24), "gamma": slice(24, 27),
-    "m_a": 27, "k_a": 28, "c_a": 29,
+    "m_a": 27, "k_a": 28, "c_a": 29, "stroke_max": 30, "k_stop": 31, "c_stop": 32,
 }
-N_PARAM = 30
+N_PARAM = 33
 _M, _C, _K, _DY, _N, _ALPHA, _A, _BETA, _GAMMA = 0, 3, 6, 9, 12, 15, 18, 21, 24
 _MA, _KA, _CA = 27, 28, 29
+_SMAX, _KSTOP, _CSTOP = 30, 31, 32
 
 #: indices of the integrated energy terms
-E_INPUT, E_ACTUATOR, E_VISCOUS, E_HYSTERETIC = 0, 1, 2, 3
-N_ENERGY_RATES = 4
+E_INPUT, E_ACTUATOR, E_VISCOUS, E_HYSTERETIC, E_ENDSTOP = 0, 1, 2, 3, 4
+N_ENERGY_RATES = 5
 
 
 def parameter_vector(structure: StructureParameters, damper: DamperParameters) -> np.ndarray:
@@ -93,6 +97,7 @@ def parameter_vector(structure: StructureParameters, damper: DamperParameters) -
     for name in ("m", "c", "k", "Dy", "n", "alpha", "A", "beta", "gamma"):
         p[PARAM[name]] = getattr(structure, name)
     p[_MA], p[_KA], p[_CA] = damper.m_a, damper.k_a, damper.c_a
+    p[_SMAX], p[_KSTOP], p[_CSTOP] = damper.stroke_max, damper.k_stop, damper.c_stop
     return p
 
 
@@ -142,6 +147,26 @@ def _abs_power(a, e):
 
 
 @njit(cache=True)
+def _endstop_row(x4, v4, p):
+    """End-stop force on the damper mass (N): a stiff spring and dashpot beyond
+    +-stroke_max that only pushes back (never pulls); 0 when stroke_max = 0."""
+    smax = p[_SMAX]
+    if smax <= 0.0:
+        return 0.0
+    s = 1.0 if x4 > 0.0 else -1.0
+    depth = s * x4 - smax
+    if depth <= 0.0:
+        return 0.0
+    f = p[_KSTOP] * depth + p[_CSTOP] * v4 * s
+    return -s * f if f > 0.0 else 0.0
+
+
+def endstop_force(x4: float, v4: float, p: np.ndarray) -> float:
+    """f_stop (N) on the damper mass at stroke ``x4`` (m) and rate ``v4`` (m/s)."""
+    return float(_endstop_row(float(x4), float(v4), np.asarray(p, dtype=float)))
+
+
+@njit(cache=True)
 def _derivative_row(x, a_g, U, p, config, out):
     """dx/dt of one state row ``x`` (11,) with parameters ``p`` (30,) into ``out``."""
     # interstory drifts and rates (y_1 = x_1, y_i = x_i - x_(i-1))
@@ -164,7 +189,7 @@ def _derivative_row(x, a_g, U, p, config, out):
     out[5] = (F2 - F1) / p[_M + 1] - a_g
     if config >= 2:  # tmd, amd: x_4 is a degree of freedom
         u = U if config == 3 else 0.0
-        f_damper = p[_KA] * x[3] + p[_CA] * x[7]
+        f_damper = p[_KA] * x[3] + p[_CA] * x[7] - _endstop_row(x[3], x[7], p)
         acc3 = (f_damper - u - F2) / p[_M + 2] - a_g
         out[6] = acc3
         out[7] = (u - f_damper) / p[_MA] - a_g - acc3
@@ -212,13 +237,16 @@ def _energy_rates_row(x, a_g, U, p, config, out):
     out[3] = ((1.0 - p[_ALPHA]) * p[_K] * p[_DY] * x[8] * dy0
               + (1.0 - p[_ALPHA + 1]) * p[_K + 1] * p[_DY + 1] * x[9] * dy1
               + (1.0 - p[_ALPHA + 2]) * p[_K + 2] * p[_DY + 2] * x[10] * dy2)
+    # work absorbed by the end-stops (stored in their spring plus dissipated)
+    out[4] = -_endstop_row(x[3], v3, p) * v3 if config >= 2 else 0.0
 
 
 @njit(cache=True)
 def _rk4_rows(X, a_g, U, P, config, h, substeps, with_energy, E, work, ework):
     """In-place RK4 on rows of X (and, if ``with_energy``, the energy rows E).
 
-    ``work`` is scratch of shape (5, 11), ``ework`` of shape (4, 4).
+    ``work`` is scratch of shape (5, 11), ``ework`` of shape (4, N_ENERGY_RATES)
+    (only used with ``with_energy``).
     """
     shared = P.shape[0] == 1
     k1, k2, k3, k4, xs = work[0], work[1], work[2], work[3], work[4]
@@ -274,7 +302,7 @@ def state_derivative(x: np.ndarray, a_g: float, U: float, p: np.ndarray,
 
 
 def energy_rates(x: np.ndarray, a_g: float, U: float, p: np.ndarray, config: int) -> np.ndarray:
-    """Powers of the four integrated energy terms, shape ``(..., 4)``.
+    """Powers of the five integrated energy terms, shape ``(..., 5)``.
 
     Multiplying each equation of motion by its velocity relative to the ground
     and summing gives d/dt(E_kinetic + E_elastic) + P_viscous + P_hysteretic
@@ -284,6 +312,7 @@ def energy_rates(x: np.ndarray, a_g: float, U: float, p: np.ndarray, config: int
     * P_actuator   = U dx_4                         (U on the damper mass, -U on floor 3)
     * P_viscous    = sum_i c_i dy_i^2 + c_a dx_4^2
     * P_hysteretic = sum_i (1 - alpha_i) k_i Dy_i z_i dy_i
+    * P_endstop    = -f_stop dx_4                   (absorbed by the end-stops)
     """
     X, shape = _as_rows(x, N_STATE)
     P, _ = _as_rows(p, N_PARAM)
@@ -301,7 +330,7 @@ class RK4Integrator:
     co-simulation convention). ``step`` works on one state ``(11,)`` or a
     batch ``(B, 11)``; with ``energy`` (shape ``(4,)`` or ``(B, 4)``) it also
     integrates :func:`energy_rates` with the same stages, i.e. RK4 on the
-    state augmented with the energy integrals.
+    state augmented with the energy integrals (shape ``(N_ENERGY_RATES,)``).
     """
 
     def __init__(self, config: int, substeps: int = 1):

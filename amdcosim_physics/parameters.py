@@ -151,17 +151,31 @@ class StructureParameters:
 
 @dataclass(frozen=True)
 class DamperParameters:
-    """The mass damper on floor 3: mass, spring and dashpot (eq. 5)."""
+    """The mass damper on floor 3: mass, spring and dashpot (eq. 5), and its end-stops.
+
+    The end-stops are a stiff spring ``k_stop`` and dashpot ``c_stop`` that act
+    only beyond ``|x_4| > stroke_max`` and only push the damper back (they never
+    pull): ``f_stop = -sign(x_4) max(0, k_stop (|x_4| - stroke_max) + c_stop dx_4 sign(x_4))``
+    on the damper mass, reversed on floor 3. ``stroke_max = 0`` (the default,
+    and always in the estimator's model): no end-stops.
+    """
 
     m_a: float
     k_a: float
     c_a: float
+    stroke_max: float = 0.0
+    k_stop: float = 5e8
+    c_stop: float = 3e6
 
     def validate(self) -> "DamperParameters":
         for name, v, ok, what in (
             ("m_a", self.m_a, self.m_a > 0, "damper mass must be positive (kg)"),
             ("k_a", self.k_a, self.k_a >= 0, "damper stiffness must not be negative (N/m)"),
             ("c_a", self.c_a, self.c_a >= 0, "damper damping must not be negative (N*s/m)"),
+            ("stroke_max", self.stroke_max, self.stroke_max >= 0,
+             "end-stop position must not be negative (m; 0: no end-stops)"),
+            ("k_stop", self.k_stop, self.k_stop >= 0, "end-stop stiffness must not be negative (N/m)"),
+            ("c_stop", self.c_stop, self.c_stop >= 0, "end-stop damping must not be negative (N*s/m)"),
         ):
             if not math.isfinite(v):
                 raise ParameterError(f"{name} = {float(v)!r} is not a finite number")

@@ -10,7 +10,7 @@ import math
 import numpy as np
 
 from .dynamics import (N_ENERGY_RATES, N_STATE, PlantModel, RK4Integrator, _derivative_row,
-                       _ALPHA, _C, _DY, _K, _KA, _M, _MA, njit)
+                       _endstop_row, _ALPHA, _C, _DY, _K, _KA, _M, _MA, njit)
 from .parameters import ParameterError
 
 
@@ -31,9 +31,10 @@ RESPONSE, N_RESPONSE = _layout(
     ("interstory_drift", 3),    # y_1, y_2, y_3
     ("hysteretic_state", 3),    # z_1, z_2, z_3
     ("story_force", 3),         # F_1, F_2, F_3 (eq. 6a per story)
-    ("energy", 6),              # input, actuator, kinetic, elastic, viscous, hysteretic
+    ("energy", 7),              # input, actuator, kinetic, elastic, viscous, hysteretic, endstop
+    ("actuator", 2),            # U applied (after delay, lag, force limit), end-stop force f_stop
 )
-ENERGY_NAMES = ("input", "actuator", "kinetic", "elastic", "viscous", "hysteretic")
+ENERGY_NAMES = ("input", "actuator", "kinetic", "elastic", "viscous", "hysteretic", "endstop")
 
 
 @njit(cache=True)
@@ -78,6 +79,51 @@ def _response_row(x, energy, a_g, U, p, config, noise, xdot, out):
     out[28] = elastic
     out[29] = energy[2]
     out[30] = energy[3]
+    out[31] = energy[4]
+    out[32] = U if config == 3 else 0.0
+    out[33] = _endstop_row(x[3], x[7], p) if config >= 2 else 0.0
+
+
+class Actuator:
+    """The physical actuator between the commanded and the applied force U (N).
+
+    In this order: a pure time delay ``delay`` (s, a whole number of steps),
+    a first-order lag ``lag`` (s, dU/dt = (U_cmd - U)/lag, discretised exactly
+    with the command held over the step), and the force limit ``force_limit``
+    (N, |U| <= force_limit). Defaults: none of them (the ideal actuator).
+    """
+
+    def __init__(self, force_limit: float = math.inf, lag: float = 0.0, delay: float = 0.0):
+        for name, v in (("actuator_force_limit", force_limit), ("actuator_lag", lag),
+                        ("actuator_delay", delay)):
+            if math.isnan(v) or v < 0 or (name != "actuator_force_limit" and not math.isfinite(v)):
+                raise ParameterError(f"{name} = {v!r}: must be a number >= 0")
+        if force_limit == 0:
+            raise ParameterError("actuator_force_limit = 0: must be > 0 (inf: unlimited)")
+        self.force_limit, self.lag, self.delay = float(force_limit), float(lag), float(delay)
+        self._buffer = None
+        self._pos = 0
+        self.U = 0.0
+
+    def _allocate(self, dt: float) -> None:
+        n = self.delay / dt
+        if abs(n - round(n)) > 1e-6:
+            raise ParameterError(f"actuator_delay = {self.delay!r} s: must be a whole number of "
+                                 f"steps of {dt!r} s")
+        self._buffer = np.zeros(int(round(n)))
+        self._decay = math.exp(-dt / self.lag) if self.lag > 0 else 0.0
+        self._dt = dt
+
+    def apply(self, U_cmd: float, dt: float) -> float:
+        """The force applied over the coming step for the command ``U_cmd``."""
+        if self._buffer is None or dt != self._dt:
+            self._allocate(dt)
+        u = U_cmd
+        if len(self._buffer):
+            u, self._buffer[self._pos] = self._buffer[self._pos], U_cmd
+            self._pos = (self._pos + 1) % len(self._buffer)
+        self.U = self._decay * self.U + (1.0 - self._decay) * u
+        return max(-self.force_limit, min(self.force_limit, self.U))
 
 
 class PlantSimulator:
@@ -86,15 +132,17 @@ class PlantSimulator:
     ``substeps`` RK4 sub-steps per call of :meth:`step`. Outputs after a step
     are the values at its end with the inputs that acted during it (left
     limits at the communication point), so no output depends directly on an
-    input set afterwards.
+    input set afterwards. ``actuator`` (an :class:`Actuator`) turns the
+    commanded U into the applied one (default: ideal).
     """
 
     def __init__(self, model: PlantModel, substeps: int = 1, noise_rms: float = 0.0,
-                 noise_seed: int = 0, noise_block: int = 4096):
+                 noise_seed: int = 0, noise_block: int = 4096, actuator: Actuator | None = None):
         if int(substeps) != substeps or substeps < 1:
             raise ParameterError(f"substeps = {substeps!r}: must be a whole number >= 1")
         if not math.isfinite(noise_rms) or noise_rms < 0:
             raise ParameterError(f"noise_rms = {noise_rms!r}: must be a finite number >= 0")
+        self.actuator = actuator
         self.model = model
         self.p = model.parameters()
         self.config = model.config
@@ -127,6 +175,8 @@ class PlantSimulator:
         """Advance by ``dt`` with a_g (m/s^2) and U (N) held over the step."""
         if not (math.isfinite(a_g) and math.isfinite(U)):
             raise ValueError(f"non-finite input at step {self.steps_taken}: a_g={a_g!r}, U={U!r}")
+        if self.actuator is not None and self.config == 3:
+            U = self.actuator.apply(float(U), dt)
         self.a_g, self.U = float(a_g), float(U)
         self._integrator.step(self.x, self.a_g, self.U, self.p, dt, self.energy)
         self.steps_taken += 1
@@ -146,9 +196,9 @@ class PlantSimulator:
         return self._response
 
     def energy_balance_error(self) -> float:
-        """(input + actuator) - (kinetic + elastic + viscous + hysteretic), in J."""
+        """(input + actuator) - (kinetic + elastic + viscous + hysteretic + endstop), in J."""
         e = self._response[RESPONSE["energy"]]
-        return float(e[0] + e[1] - (e[2] + e[3] + e[4] + e[5]))
+        return float(e[0] + e[1] - (e[2] + e[3] + e[4] + e[5] + e[6]))
 
 
 def simulate(model: PlantModel, a_g: np.ndarray, dt: float, U: np.ndarray | None = None,

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from amdcosim_physics import GAIN_SETS, ObserverSettings, PlantModel
+from amdcosim_physics import ObserverSettings, PlantModel
 
 from . import build
 from .inprocess import closed_loop_inprocess
@@ -33,9 +33,8 @@ def run_bench(record: str = "elcentro", duration: float = 100.0, step: float = 0
     fmu_wall = time.perf_counter() - t0
     model = PlantModel.build(configuration="amd")
     t0 = time.perf_counter()
-    closed_loop_inprocess(model, model, GAIN_SETS[sc.gains], a_g, step, sc.n_steps,
-                                 settings=ObserverSettings(observer=observer),
-                                 noise_rms=sc.noise_rms)
+    closed_loop_inprocess(model, model, sc.gain_values, a_g, step, sc.n_steps,
+                          settings=ObserverSettings(observer=observer), noise_rms=sc.noise_rms)
     core_wall = time.perf_counter() - t0
     per_fmu = {k: {"median_us": float(np.median(v) * 1e6), "mean_us": float(np.mean(v) * 1e6),
                    "p99_us": float(np.percentile(v, 99) * 1e6), "total_s": float(np.sum(v))}

@@ -104,27 +104,37 @@ def cmd_tune(args) -> int:
         return cmd_tune_lqg(args, _scenario(args))
     if args.controller != "mrsmc":
         raise ValueError(f"--controller {args.controller!r}: tune knows mrsmc and lqg")
+    from .records import load_record
     from .tune import tune
     scenario = _scenario(args)
+    training = None
+    if args.training_records:
+        training = [load_record(r.strip()) for r in args.training_records.split(",") if r.strip()]
     out = Path(args.out) if args.out else Path("results") / scenario.name / "tune"
     report = tune(scenario, args.force_limit, args.stroke_limit, args.tune_duration,
                   args.max_evaluations, out, confirm=not args.no_confirm, fmu_dir=Path(args.fmus),
-                  progress=not args.quiet)
+                  progress=not args.quiet, training=training, min_damping=args.min_damping)
     b = report["best"]
-    if b is None:
-        print("no admissible gains found")
-        return 1
-    g = b["gains"]
-    print(f"best gains ({report['evaluations']} runs, {report['search_wall_s']:.0f} s): "
-          f"C_c = {g['C_c']:.4g}, a = {g['a']:.4g}, b = {g['b']:.4g}, w1 = {g['w1']:.4g}, "
-          f"w2 = {g['w2']:.4g}; J = {b['J']:.4f} (true states, first {args.tune_duration:g} s), "
-          f"peak force {b['peak_force_N'] / 1e3:.0f} kN, peak stroke {b['peak_stroke_m']:.3f} m")
+    if b is not None:
+        g = b["gains"]
+        print(f"best gains ({report['evaluations']} runs, {report['search_wall_s']:.0f} s): "
+              + ", ".join(f"{k} = {g[k]:.4g}" for k in ("C_c", "a", "b", "w1", "w2", "T_w", "T_f"))
+              + f"; J = {b['J']:.4f} (true states, {report['tune_duration_s']:g} s of "
+              f"{', '.join(report['training_records'])}), zero-dynamics damping ratio >= "
+              f"{b['min_damping_ratio']:.3f}")
     if "confirmation" in report:
         from .scenario import print_summary
         print("confirmed through the FMUs with the UKF over the whole run:")
         m = json.loads((Path(report["confirmation"]["folder"]) / "metrics.json").read_text())
         print_summary(m)
-    print(f"written to {out}/tune.json (run with --gains {out}/tune.json)")
+    v = report["verdict"]
+    if not v["recommended"]:
+        print(f"NOT recommended (written to {out}/tune_refused.json, no tune.json):")
+        for r in v["reasons"]:
+            print(f"  - {r}")
+        return 1
+    print(f"written to {out}/tune.json (run with --gains {out}/tune.json)"
+          + ("" if v["confirmed"] else "; NOT confirmed through the FMUs (--no-confirm)"))
     return 0
 
 
@@ -236,9 +246,11 @@ def make_parser() -> argparse.ArgumentParser:
                    help="controller of the amd strategy: mrsmc (default, with the UKF), lqg (H2, "
                         "accelerometers only) or the path of any controller .fmu "
                         "(docs/controllers.md)")
-    p.add_argument("--gains", default="default",
-                   help="MRSMC gains: default (stable, b < 0), paper (as printed: refused, then "
-                        "run with allow_unstable to show the divergence) or a tune.json; "
+    p.add_argument("--gains", default=None,
+                   help="MRSMC gains: practical (washout and lag, designed for 1 MN and 0.7 m), "
+                        "default (stable, b < 0), paper (as printed: refused, then run with "
+                        "allow_unstable to show the divergence) or a tune.json; without it: "
+                        "the set designed for --force-limit/--stroke-limit (default if none); "
                         "LQG: default or a tune.json of tune --controller lqg")
     p.add_argument("--force-limit", type=float, default=None, help="actuator force limit (N)")
     p.add_argument("--stroke-limit", type=float, default=None, help="damper stroke limit (m)")
@@ -278,14 +290,20 @@ def make_parser() -> argparse.ArgumentParser:
     _add_record_options(p)
     p.add_argument("--force-limit", type=float, default=1.0e6,
                    help="actuator force limit in N (default 1e6, about 10 %% of the weight)")
-    p.add_argument("--stroke-limit", type=float, default=0.6,
-                   help="damper stroke limit in m (default 0.6, about twice the TMD's)")
-    p.add_argument("--tune-duration", type=float, default=30.0,
-                   help="seconds of the record used by the search (default 30: the strong motion)")
+    p.add_argument("--stroke-limit", type=float, default=0.7,
+                   help="damper stroke limit in m (default 0.7, about 2.4 times the TMD's)")
+    p.add_argument("--tune-duration", type=float, default=None,
+                   help="seconds of each training record used by the search (default: the "
+                        "whole --duration)")
+    p.add_argument("--training-records", default=None,
+                   help="comma list of records to optimise on (default: --record)")
+    p.add_argument("--min-damping", type=float, default=0.05,
+                   help="least damping ratio of every zero-dynamics mode (default 0.05)")
     p.add_argument("--max-evaluations", type=int, default=80)
     p.add_argument("--controller", default="mrsmc", choices=["mrsmc", "lqg"],
                    help="controller to tune: mrsmc (default) or lqg (weights on training records)")
-    p.add_argument("--gains", default="default", help="starting gain set or tune.json")
+    p.add_argument("--gains", default=None,
+                   help="starting gain set or tune.json (default: the set for the limits)")
     p.add_argument("--observer", default="modified", choices=["modified", "acceleration"])
     p.add_argument("--noise", type=float, default=0.05)
     p.add_argument("--set", action="append", metavar="NAME=VALUE")

@@ -117,25 +117,27 @@ _STYLE = {"none": dict(color="0.55", lw=0.9), "tmd": dict(color="tab:blue", lw=0
 
 def control_figures(results: dict, out: Path) -> list[Path]:
     """Figs. 8-12: story displacements and drifts per strategy, damper strokes,
-    actuator force and sliding surface."""
+    actuator force and sliding surface; and the absolute floor accelerations."""
     plt = _plt()
     paths = []
 
     def save(fig, name):
         _save(plt, fig, out / name, paths)
 
-    for fname, title, names in (
+    for fname, title, names, unit in (
             ("fig8_story_displacements.png", "Fig. 8: story displacements",
-             [f"displacement_{i}" for i in (1, 2, 3)]),
+             [f"displacement_{i}" for i in (1, 2, 3)], "m"),
             ("fig9_interstory_drifts.png", "Fig. 9: interstory drifts",
-             [f"interstory_drift_{i}" for i in (1, 2, 3)])):
+             [f"interstory_drift_{i}" for i in (1, 2, 3)], "m"),
+            ("fig_floor_accelerations.png", "Absolute floor accelerations",
+             [f"abs_acceleration_{i}" for i in (1, 2, 3)], "m/s2")):
         fig, axes = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True)
         for ax, v in zip(axes, names):
             for strategy, res in results.items():
                 s = _thin(len(res.time))
                 ax.plot(res.time[s], res[f"plant.{v}"][s], label=strategy,
                         **_STYLE.get(strategy, {}))
-            ax.set_ylabel(f"{v} (m)")
+            ax.set_ylabel(f"{v} ({unit})")
         axes[0].legend(fontsize=8, ncol=4)
         axes[-1].set_xlabel("time (s)")
         fig.suptitle(title)

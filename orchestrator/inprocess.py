@@ -43,14 +43,15 @@ def closed_loop_inprocess(plant: PlantModel, controller_model: PlantModel, gains
                           estimator_model: PlantModel | None = None, noise_rms: float = 0.0,
                           noise_seed: int = 0, force_limit: float = np.inf,
                           stroke_limit: float = np.inf, allow_unstable: bool = False,
-                          stop_drift: float = np.inf) -> dict:
+                          stop_drift: float = np.inf, actuator=None) -> dict:
     """Plant, estimator (or the true states: ``settings=None``, the oracle), controller.
 
     U computed at step k acts on the plant over step k+1 (as in the fmpy master).
-    Stops early when an interstory drift exceeds ``stop_drift`` (m).
+    Stops early when an interstory drift exceeds ``stop_drift`` (m). ``actuator``: the
+    plant's :class:`Actuator` (delay, lag, force limit; default ideal).
     """
     from amdcosim_physics import MRSMC
-    sim = PlantSimulator(plant, noise_rms=noise_rms, noise_seed=noise_seed)
+    sim = PlantSimulator(plant, noise_rms=noise_rms, noise_seed=noise_seed, actuator=actuator)
     ctrl = MRSMC(controller_model, gains, force_limit, stroke_limit, allow_unstable)
     ukf = None if settings is None else BoucWenUKF(estimator_model or controller_model, settings)
     truth_p = plant.structure
@@ -69,7 +70,7 @@ def closed_loop_inprocess(plant: PlantModel, controller_model: PlantModel, gains
         if ukf is None:
             x_est, alpha, k3 = sim.x, alpha_true, k3_true
         else:
-            ukf.step(sim.response[meas_sl], a_g[k], U, step)
+            ukf.step(sim.response[meas_sl], a_g[k], sim.U, step)   # the applied force
             p = ukf.parameters()
             x_est, alpha, k3 = ukf.x[:11], p["alpha"], p["k_3"]
         U = ctrl.step(x_est, alpha, k3, a_g[k], step)

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from amdcosim_physics import (GAIN_SETS, MRSMC, GainSet, PlantModel, UnstableGainsError,
-                              paper_structure)
+                              gains_for_limits, paper_structure)
 
 from . import build
 from .fmi_host import Component, SystemStructureError
@@ -37,7 +37,7 @@ class Scenario:
     duration: float = 100.0
     step: float = 0.001
     sets: dict[str, dict[str, str]] = field(default_factory=dict)
-    gains: str = "default"
+    gains: str = "auto"                      # auto: chosen for the limits (gains_for_limits)
     observer: str = "modified"
     noise_rms: float = 0.05
     custom_gains: GainSet | None = None      # e.g. from `amd-cosim tune` (gains = "tuned")
@@ -46,13 +46,20 @@ class Scenario:
     controller: str = "mrsmc"                # registry name (controllers.py) or a .fmu path
 
     @property
+    def gain_name(self) -> str:
+        """The gain set's name; ``auto`` resolves to the set designed for the limits."""
+        if self.gains == "auto" and self.custom_gains is None:
+            return gains_for_limits(self.force_limit or math.inf, self.stroke_limit or math.inf)
+        return self.gains
+
+    @property
     def gain_values(self) -> GainSet:
         if self.custom_gains is not None:
             return self.custom_gains
-        if self.gains not in GAIN_SETS:
+        if self.gain_name not in GAIN_SETS:
             raise SystemStructureError(f"--gains {self.gains!r}: expected {', '.join(GAIN_SETS)} "
                                        "or a tune.json file")
-        return GAIN_SETS[self.gains]
+        return GAIN_SETS[self.gain_name]
 
     @property
     def name(self) -> str:
@@ -106,19 +113,49 @@ def growth_rate(t: np.ndarray, x: np.ndarray) -> float | None:
     return float(np.polyfit(t[sel], np.log(peak[sel]), 1)[0])
 
 
-def strategy_metrics(res: Results, strategy: str, step: float) -> dict:
+#: the "after the quake" window of the static-force and settling criteria (s)
+LATE_WINDOW_S = 20.0
+#: a run whose drift oscillation in its last 20 % exceeds this share of the peak never settles
+SETTLING_FRACTION = 0.2
+
+
+def settling_ratio(drift: np.ndarray) -> float:
+    """Largest over stories of the drift's oscillation about its mean in the last 20 % of
+    the run, over the story's peak drift (a residual plastic drift does not count)."""
+    tail = drift[int(0.8 * len(drift)):]
+    osc = np.max(np.abs(tail - tail.mean(axis=0)), axis=0)
+    return float(np.max(osc / np.maximum(np.max(np.abs(drift), axis=0), 1e-300)))
+
+
+def strategy_metrics(res: Results, strategy: str, step: float, weight_N: float | None = None) -> dict:
     drift = _cols(res, [f"interstory_drift_{i}" for i in (1, 2, 3)])
     m = drift_metrics(drift)
     acc = _cols(res, [f"abs_acceleration_{i}" for i in (1, 2, 3)])
     m["peak_abs_acc_m_s2"] = [float(v) for v in np.max(np.abs(acc), axis=0)]
+    m["rms_abs_acc_m_s2"] = [float(v) for v in np.sqrt(np.mean(acc ** 2, axis=0))]
+    m["settling_ratio"] = settling_ratio(drift)
+    m["settled"] = m["settling_ratio"] < SETTLING_FRACTION
+    late = max(1, min(len(res.time), int(round(LATE_WINDOW_S / step))))
     if STRATEGIES.get(strategy) in ("tmd", "amd"):
-        m["peak_stroke_m"] = float(np.max(np.abs(res["plant.damper_stroke"])))
+        stroke = res["plant.damper_stroke"]
+        m["peak_stroke_m"] = float(np.max(np.abs(stroke)))
+        m["final_stroke_m"] = float(np.max(np.abs(stroke[-max(1, int(round(1.0 / step))):])))
+        m["peak_endstop_force_N"] = float(np.max(np.abs(res["plant.endstop_force"])))
+    if STRATEGIES.get(strategy) == "amd":
+        U_applied = res["plant.actuator_force"]
+        power = U_applied * res["plant.damper_velocity"]
+        m["peak_applied_force_N"] = float(np.max(np.abs(U_applied)))
+        m["peak_power_W"] = float(np.max(np.abs(power)))
+        m["mean_power_W"] = float(np.mean(np.abs(power)))
+        m["mean_abs_force_last_20s_N"] = float(np.mean(np.abs(U_applied[-late:])))
+        if weight_N:
+            m["peak_force_over_weight"] = m["peak_applied_force_N"] / weight_N
     final = res.extra.get("final", {})
     e = {n: float(final[f"plant.energy_{n}"] if f"plant.energy_{n}" in final
                   else res[f"plant.energy_{n}"][-1])
-         for n in ("input", "actuator", "kinetic", "elastic", "viscous", "hysteretic")}
+         for n in ("input", "actuator", "kinetic", "elastic", "viscous", "hysteretic", "endstop")}
     supplied = e["input"] + e["actuator"]
-    stored = e["kinetic"] + e["elastic"] + e["viscous"] + e["hysteretic"]
+    stored = e["kinetic"] + e["elastic"] + e["viscous"] + e["hysteretic"] + e["endstop"]
     m["energy_J"] = e
     m["energy_balance_error"] = float((supplied - stored) / max(abs(supplied), 1e-300))
     m["wall_s"] = float(res.wall_s)
@@ -179,10 +216,15 @@ def plant_summary(fmu: Path, sets: dict[str, str]) -> dict:
 
 
 
+def other_gains(scenario: Scenario) -> str:
+    """The gain-set name for a controller other than the MRSMC (``auto``: its default)."""
+    return "default" if scenario.gains == "auto" else scenario.gains
+
+
 def controller_start_values(scenario: Scenario, wiring) -> dict:
     """Start values of a controller other than the MRSMC: gain set, limits, noise, ``--set``."""
     from .controllers import gain_values
-    out = gain_values(wiring, scenario.gains)
+    out = gain_values(wiring, other_gains(scenario))
     for name in ("force_limit", "stroke_limit"):
         value = getattr(scenario, name)
         if value:
@@ -204,7 +246,10 @@ def start_values(scenario: Scenario, strategy: str, allow_unstable: bool,
     """The SSD's parameter bindings, then the scenario's choices, then ``--set``."""
     config = STRATEGIES[strategy]
     base = bindings()
-    out = {"plant": {**base.get("plant", {}), "noise_rms": scenario.noise_rms,
+    # the limits are physical: end-stops at the stroke limit, the actuator's force limit
+    physical = {k: v for k, v in (("stroke_max", scenario.stroke_limit),
+                                  ("actuator_force_limit", scenario.force_limit)) if v}
+    out = {"plant": {**base.get("plant", {}), "noise_rms": scenario.noise_rms, **physical,
                      **scenario.sets.get("plant", {}), "configuration": config},
            "estimator": {**base.get("estimator", {}), "noise_rms": scenario.noise_rms,
                          "observer": scenario.observer, "configuration": config,
@@ -217,6 +262,7 @@ def start_values(scenario: Scenario, strategy: str, allow_unstable: bool,
         gains = scenario.gain_values
         out["controller"] = {"C_c": gains.C_c, "a": gains.a, "b": gains.b, "w1": gains.w1,
                              "w2": gains.w2, "D": gains.D, "sharpness": gains.sharpness,
+                             "T_w": gains.T_w, "T_f": gains.T_f,
                              "force_limit": scenario.force_limit,
                              "stroke_limit": scenario.stroke_limit,
                              "allow_unstable": allow_unstable,
@@ -266,7 +312,11 @@ def table3(runs: dict, amd: str = "amd") -> list[dict] | None:
              "peak_amd_over_tmd": runs[amd]["peak_drift_m"][i] / runs["tmd"]["peak_drift_m"][i],
              "peak_amd_over_none": runs[amd]["peak_drift_m"][i] / runs["none"]["peak_drift_m"][i],
              "l2_amd_over_tmd": runs[amd]["l2_drift_m"][i] / runs["tmd"]["l2_drift_m"][i],
-             "l2_amd_over_none": runs[amd]["l2_drift_m"][i] / runs["none"]["l2_drift_m"][i]}
+             "l2_amd_over_none": runs[amd]["l2_drift_m"][i] / runs["none"]["l2_drift_m"][i],
+             "peak_acc_amd_over_tmd": (runs[amd]["peak_abs_acc_m_s2"][i]
+                                       / runs["tmd"]["peak_abs_acc_m_s2"][i]),
+             "rms_acc_amd_over_tmd": (runs[amd]["rms_abs_acc_m_s2"][i]
+                                      / runs["tmd"]["rms_abs_acc_m_s2"][i])}
         p = PAPER_TABLE3[i + 1]
         r["paper"] = dict(zip(["peak_amd_over_tmd", "peak_amd_over_none", "l2_amd_over_tmd",
                                "l2_amd_over_none"], p))
@@ -320,7 +370,8 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path,
         "scenario": {"record": scenario.record.name, "record_source": scenario.record.source,
                      "record_dt_s": scenario.record.dt, "record_pga_m_s2": scenario.record.pga,
                      "pga_m_s2": scenario.pga, "duration_s": scenario.duration,
-                     "step_s": scenario.step, "sets": scenario.sets, "gains": scenario.gains,
+                     "step_s": scenario.step, "sets": scenario.sets,
+                     "gains": scenario.gain_name if mrsmc else other_gains(scenario),
                      "controller": wiring.label,
                      "controller_inputs": wiring.sources,
                      "gain_values": (scenario.gain_values.__dict__ if mrsmc
@@ -340,7 +391,7 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path,
         metrics["gains"] = gain_diagnosis(scenario, fmus)
         allow = not metrics["gains"]["stable"]
         if allow and progress:
-            print(f"gains {scenario.gains!r}: {metrics['gains']['refusal']}\n"
+            print(f"gains {scenario.gain_name!r}: {metrics['gains']['refusal']}\n"
                   "running with allow_unstable to show the divergence", file=sys.stderr)
     for strategy in strategies:
         try:
@@ -353,7 +404,8 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path,
             raise
         results[strategy] = res
         write_results(out_dir, strategy, res, csv)
-        metrics["runs"][strategy] = strategy_metrics(res, strategy, scenario.step)
+        metrics["runs"][strategy] = strategy_metrics(res, strategy, scenario.step,
+                                                     summary["weight_N"])
         (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
     for amd, key in (("amd", "table3"), ("amd-oracle", "table3_oracle")):
         t = table3(metrics["runs"], amd)
@@ -384,14 +436,44 @@ def table3_lines(metrics: dict, key: str = "table3") -> list[str]:
     if not rows:
         return []
     lines = ["| story | peak AMD/TMD | (paper) | peak AMD/none | (paper) | L2 AMD/TMD | (paper) "
-             "| L2 AMD/none | (paper) |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "| L2 AMD/none | (paper) | floor peak acc. AMD/TMD | floor RMS acc. AMD/TMD |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         p = r["paper"]
         lines.append(f"| {r['story']} | {_pct(r['peak_amd_over_tmd'])} | {_pct(p['peak_amd_over_tmd'])} "
                      f"| {_pct(r['peak_amd_over_none'])} | {_pct(p['peak_amd_over_none'])} "
                      f"| {_pct(r['l2_amd_over_tmd'])} | {_pct(p['l2_amd_over_tmd'])} "
-                     f"| {_pct(r['l2_amd_over_none'])} | {_pct(p['l2_amd_over_none'])} |")
+                     f"| {_pct(r['l2_amd_over_none'])} | {_pct(p['l2_amd_over_none'])} "
+                     f"| {_pct(r['peak_acc_amd_over_tmd'])} | {_pct(r['rms_acc_amd_over_tmd'])} |")
+    return lines
+
+
+def cost_lines(metrics: dict) -> list[str]:
+    """Per strategy: peak and RMS absolute floor accelerations, and for the active ones the
+    peak force (and its share of the weight), peak and mean power, mean |U| over the last
+    20 s, the stroke at the end and the end-stop force (a markdown table)."""
+    lines = ["| strategy | peak floor acc. 1, 2, 3 (m/s2) | RMS floor acc. 1, 2, 3 (m/s2) "
+             "| peak force / weight | peak, mean power (kW) | mean abs U, last 20 s "
+             "| final stroke | peak end-stop force | settled |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for name, r in metrics["runs"].items():
+        if "peak_abs_acc_m_s2" not in r:
+            continue
+        fw = r.get("peak_force_over_weight")
+        power = (f"{r['peak_power_W'] / 1e3:.1f}, {r['mean_power_W'] / 1e3:.2f}"
+                 if "peak_power_W" in r else "-")
+        late = r.get("mean_abs_force_last_20s_N")
+        late_s = "-" if late is None else (
+            f"{late / 1e3:.2f} kN ({100 * late / max(r['peak_applied_force_N'], 1e-300):.2f} %"
+            " of peak)")
+        fin = r.get("final_stroke_m")
+        stop = r.get("peak_endstop_force_N")
+        lines.append(f"| {name} | " + ", ".join(f"{v:.3f}" for v in r["peak_abs_acc_m_s2"])
+                     + " | " + ", ".join(f"{v:.3f}" for v in r["rms_abs_acc_m_s2"])
+                     + f" | {'-' if fw is None else f'{100 * fw:.2f} %'} | {power} | {late_s} "
+                     f"| {'-' if fin is None else f'{1e3 * fin:.1f} mm'} "
+                     f"| {'-' if stop is None else f'{stop / 1e3:.1f} kN'} "
+                     f"| {'yes' if r['settled'] else 'no'} ({r['settling_ratio']:.3f}) |")
     return lines
 
 
@@ -430,6 +512,7 @@ def write_report(metrics: dict, out_dir: Path) -> Path:
         t = table3_lines(metrics, key)
         if t:
             lines += ["", f"## {title}", ""] + t
+    lines += ["", "## Accelerations and cost", ""] + cost_lines(metrics)
     if metrics.get("figures"):
         lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in metrics["figures"]]
     path = out_dir / "report.md"
@@ -468,10 +551,13 @@ def print_summary(metrics: dict, file=sys.stdout) -> None:
         if not rows:
             continue
         print(title + ":", file=file)
-        print(f"  {'story':<6}{'peak/TMD':>18}{'peak/none':>18}{'L2/TMD':>18}{'L2/none':>18}", file=file)
+        print(f"  {'story':<6}{'peak/TMD':>18}{'peak/none':>18}{'L2/TMD':>18}{'L2/none':>18}"
+              f"{'acc pk/TMD':>11}{'acc RMS/TMD':>12}", file=file)
         for r in rows:
             p = r["paper"]
             cells = "".join(f"{_pct(r[k]):>9} ({_pct(p[k]):>7})" for k in
                             ("peak_amd_over_tmd", "peak_amd_over_none", "l2_amd_over_tmd",
                              "l2_amd_over_none"))
+            cells += f"{_pct(r['peak_acc_amd_over_tmd']):>11}{_pct(r['rms_acc_amd_over_tmd']):>12}"
             print(f"  {r['story']:<6}{cells}", file=file)
+    print("\n".join(cost_lines(metrics)), file=file)

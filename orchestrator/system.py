@@ -22,15 +22,17 @@ PLANT_RECORD = (
     + [f"hysteretic_state_{i}" for i in (1, 2, 3)]
     + [f"story_force_{i}" for i in (1, 2, 3)]
     + ["energy_input", "energy_actuator", "energy_kinetic", "energy_elastic",
-       "energy_viscous", "energy_hysteretic"]
+       "energy_viscous", "energy_hysteretic", "energy_endstop"]
+    + ["actuator_force", "endstop_force"]
 )
 #: recorded at every step in the closed-loop runs (metrics, Table 3, Figs. 8-12)
 PLANT_LOOP_RECORD = ([f"displacement_{i}" for i in (1, 2, 3)] + ["damper_stroke"]
                      + [f"abs_acceleration_{i}" for i in (1, 2, 3)]
-                     + [f"interstory_drift_{i}" for i in (1, 2, 3)])
+                     + [f"interstory_drift_{i}" for i in (1, 2, 3)]
+                     + ["damper_velocity", "actuator_force", "endstop_force"])
 #: read once, at the end of a run
 PLANT_FINAL = ["energy_input", "energy_actuator", "energy_kinetic", "energy_elastic",
-               "energy_viscous", "energy_hysteretic"]
+               "energy_viscous", "energy_hysteretic", "energy_endstop"]
 PARAMETER_NAMES = ("k_1", "k_2", "k_3", "alpha", "A", "beta", "gamma")
 ESTIMATOR_RECORD = ([f"est_{n}" for n in STATE_NAMES] + [f"est_{p}" for p in PARAMETER_NAMES]
                     + [f"std_{p}" for p in PARAMETER_NAMES]

@@ -1,14 +1,23 @@
-"""`amd-cosim tune`: search a, b, C_c, w1, w2 of the MRSMC, standing in for the
-paper's "optimal parameter module in Simulink".
+"""`amd-cosim tune`: search the MRSMC's gains under hard actuator limits, standing in for
+the paper's "optimal parameter module in Simulink", and recommend only what holds up.
 
-The search runs on the fast in-process cores with the true states (the
-oracle: tuning the controller, not the estimator) over the strong-motion part
-of the record, with the actuator force and stroke limits given, and rejects
-gains whose zero dynamics are unstable. The best gains are then confirmed
-through the FMUs, with the UKF in the loop, over the whole run.
+The search runs on the fast in-process cores with the true states (the oracle:
+tuning the controller, not the estimator) over the whole run (or a set of
+training records), with the plant's physical limits (end-stops at the stroke
+limit, the actuator's force limit) and the controller's hard limits. A gain
+set is rejected before it is simulated if its zero dynamics are unstable or
+have a mode damped less than ``min_damping``, and after it if the run diverges,
+never settles, hits the end-stops or holds a static force after the quake.
+
+The best gains are then confirmed through the FMUs, with the UKF in the loop,
+over the whole run. ``tune.json`` (the file ``--gains`` takes) is written only
+if the confirmation beats the TMD on every story, peak and L2, within the
+limits, settled and without static force; otherwise the verdict and its reasons
+go to ``tune_refused.json`` and the command exits non-zero.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -18,99 +27,227 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import minimize
 
-from amdcosim_physics import (RESPONSE, GainSet, ParameterError, PlantModel,
-                              control_authority, simulate, zero_dynamics_eigenvalues)
+from amdcosim_physics import (MRSMC, RESPONSE, Actuator, GainSet, ParameterError, PlantModel,
+                              UnstableGainsError, control_authority, simulate)
 
 from .inprocess import closed_loop_inprocess
-from .scenario import Scenario, run_scenario
+from .scenario import LATE_WINDOW_S, SETTLING_FRACTION, Scenario, run_scenario, settling_ratio
+
+#: a gain set whose mean |U| over the last 20 s exceeds this share of its peak holds a static force
+STATIC_FORCE_SHARE = 0.01
+_DRIFT, _ACC = RESPONSE["interstory_drift"], RESPONSE["abs_acceleration"]
+_STOP = RESPONSE["actuator"].start + 1
 
 
-def _criteria(drift: np.ndarray, ref_peak: np.ndarray, ref_l2: np.ndarray) -> tuple[float, dict]:
-    peak = np.max(np.abs(drift), axis=0)
-    l2 = np.sqrt(np.sum(drift ** 2, axis=0))
-    return float(np.mean(0.5 * (peak / ref_peak + l2 / ref_l2))), {
-        "peak_amd_over_tmd": (peak / ref_peak).tolist(), "l2_amd_over_tmd": (l2 / ref_l2).tolist()}
+def limited_plant(force_limit: float, stroke_limit: float) -> tuple[PlantModel, Actuator]:
+    """The plant with end-stops at the stroke limit and its actuator's force limit."""
+    model = PlantModel.build(configuration="amd")
+    model = model._replace(damper=dataclasses.replace(model.damper, stroke_max=stroke_limit))
+    return model, Actuator(force_limit=force_limit)
 
 
-def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: float,
+def _ratios(drift, acc, ref) -> dict:
+    peak, l2 = np.max(np.abs(drift), axis=0), np.sqrt(np.sum(drift ** 2, axis=0))
+    return {"peak_amd_over_tmd": (peak / ref["peak"]).tolist(),
+            "l2_amd_over_tmd": (l2 / ref["l2"]).tolist(),
+            "peak_acc_amd_over_tmd": (np.max(np.abs(acc), axis=0) / ref["acc"]).tolist()}
+
+
+def violations(r: dict, force_limit: float, stroke_limit: float, min_damping: float) -> list[str]:
+    """Why a run's outcome ``r`` must not be recommended (empty: admissible)."""
+    out = []
+    if r.get("diverged"):
+        out.append("diverged")
+    if not r.get("settled", True):
+        out.append(f"never settles (drift oscillation in the last 20 % = "
+                   f"{r['settling_ratio']:.2f} of the peak >= {SETTLING_FRACTION:g})")
+    if r.get("peak_stroke_m", 0.0) > stroke_limit * (1 + 1e-9):
+        out.append(f"peak stroke {r['peak_stroke_m']:.3f} m over the limit {stroke_limit:g} m")
+    if r.get("peak_force_N", 0.0) > force_limit * (1 + 1e-9):
+        out.append(f"peak force {r['peak_force_N'] / 1e3:.0f} kN over the limit "
+                   f"{force_limit / 1e3:.0f} kN")
+    if r.get("peak_endstop_force_N", 0.0) > 0:
+        out.append(f"hits the end-stops (impact force {r['peak_endstop_force_N'] / 1e3:.0f} kN)")
+    share = r.get("static_force_share")
+    if share is not None and share >= STATIC_FORCE_SHARE:
+        out.append(f"static force after the quake (mean |U| over the last {LATE_WINDOW_S:g} s = "
+                   f"{100 * share:.2f} % of the peak)")
+    if r.get("min_damping_ratio", 1.0) < min_damping:
+        out.append(f"zero-dynamics damping ratio {r['min_damping_ratio']:.3f} < {min_damping:g}")
+    for key in ("peak_amd_over_tmd", "l2_amd_over_tmd"):
+        worse = [i + 1 for i, v in enumerate(r.get(key, [])) if not v < 1.0]
+        if worse:
+            out.append(f"{key.replace('_amd_over_tmd', '')} drift not below the TMD's on "
+                       f"story {', '.join(map(str, worse))}")
+    return out
+
+
+def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: float | None,
          max_evaluations: int, out_dir: Path, confirm: bool = True, fmu_dir=None,
-         progress: bool = True) -> dict:
-    if not (force_limit > 0 and stroke_limit > 0):
-        raise ParameterError("--force-limit and --stroke-limit must be positive (N, m)")
+         progress: bool = True, training: list | None = None,
+         min_damping: float = 0.05) -> dict:
+    """Search, confirm, and write ``tune.json`` only for an admissible design (see the module).
+
+    ``duration`` (s) of each training run, None: the scenario's whole duration;
+    ``training`` a list of :class:`GroundMotion` (default: the scenario's record).
+    The report has ``verdict`` {"recommended": bool, "reasons": [...]}.
+    """
+    if not (force_limit > 0 and math.isfinite(force_limit)):
+        raise ParameterError(f"--force-limit {force_limit!r}: must be a positive number (N)")
+    if not (stroke_limit > 0 and math.isfinite(stroke_limit)):
+        raise ParameterError(f"--stroke-limit {stroke_limit!r}: must be a positive number (m)")
+    duration = scenario.duration if duration is None else duration
     if not (0 < duration <= scenario.duration):
         raise ParameterError(f"--tune-duration {duration!r}: must lie in (0, --duration]")
+    if not 0 <= min_damping < 1:
+        raise ParameterError(f"--min-damping {min_damping!r}: must lie in [0, 1)")
+    if int(max_evaluations) < 1:
+        raise ParameterError(f"--max-evaluations {max_evaluations!r}: must be >= 1")
     step = scenario.step
     n = int(round(duration / step))
-    a_g = scenario.ground_acceleration()
+    records = training or [scenario.record]
+    cases = []
+    for rec in records:
+        a_g = rec.scaled_to(scenario.pga).on_grid(step, duration)
+        tmd = simulate(PlantModel.build(configuration="tmd"), a_g[:n], step)
+        cases.append({"name": rec.name, "a_g": a_g,
+                      "ref": {"peak": np.max(np.abs(tmd[:, _DRIFT]), axis=0),
+                              "l2": np.sqrt(np.sum(tmd[:, _DRIFT] ** 2, axis=0)),
+                              "acc": np.max(np.abs(tmd[:, _ACC][:, :3]), axis=0)}})
     model = PlantModel.build(configuration="amd")
-    tmd = simulate(PlantModel.build(configuration="tmd"), a_g[:n], step)
-    drift_tmd = tmd[:, RESPONSE["interstory_drift"]]
-    ref_peak = np.max(np.abs(drift_tmd), axis=0)
-    ref_l2 = np.sqrt(np.sum(drift_tmd ** 2, axis=0))
     start = scenario.gain_values
     history = []
+    # settling and static force are judged only on runs that reach past the quake (>= 40 s)
+    late = int(round(LATE_WINDOW_S / step)) if duration >= 2 * LATE_WINDOW_S else None
 
     def gains_of(theta) -> GainSet:
-        return GainSet(C_c=math.exp(theta[2]), a=math.exp(theta[0]), b=theta[1], w1=theta[3],
-                       w2=theta[4], D=start.D, sharpness=start.sharpness)
+        if np.array_equal(theta, theta0):
+            return start                              # the start set exactly as given
+        return dataclasses.replace(
+            start, a=math.exp(theta[0]), b=math.copysign(math.exp(theta[1]), start.b),
+            C_c=math.exp(theta[2]), w1=theta[3], w2=theta[4],
+            T_f=math.exp(theta[5]) if start.T_f > 0 else 0.0)
+
+    def run_case(g: GainSet, case) -> dict:
+        plant, actuator = limited_plant(force_limit, stroke_limit)
+        out = closed_loop_inprocess(plant, model, g, case["a_g"], step, n,
+                                    force_limit=force_limit, stroke_limit=stroke_limit,
+                                    stop_drift=1.0, actuator=actuator)
+        r = out["response"][: out["steps"] + 1]
+        U = r[:, RESPONSE["actuator"].start]
+        res = {"record": case["name"], "diverged": out["steps"] < n,
+               "peak_stroke_m": float(np.max(np.abs(r[:, 3]))),
+               "peak_force_N": float(np.max(np.abs(out["U"]))),
+               "peak_endstop_force_N": float(np.max(np.abs(r[:, _STOP]))),
+               **_ratios(r[:, _DRIFT], r[:, _ACC][:, :3], case["ref"])}
+        if not res["diverged"] and late:          # the record's after-quake part is in the run
+            res["settling_ratio"] = settling_ratio(r[:, _DRIFT])
+            res["settled"] = res["settling_ratio"] < SETTLING_FRACTION
+            if late:
+                res["static_force_share"] = float(np.mean(np.abs(U[-late:]))
+                                                  / max(np.max(np.abs(U)), 1e-300))
+        return res
 
     def objective(theta) -> float:
         g = gains_of(theta)
-        if g.b == 0 or abs(control_authority(model, g)) < 1e-6:
-            return 100.0
-        ev = np.max(zero_dynamics_eigenvalues(model, g).real)
-        if ev >= 0:
-            return 10.0 + float(ev)                   # unstable zero dynamics: rejected
-        out = closed_loop_inprocess(model, model, g, a_g, step, n, force_limit=force_limit,
-                                    stroke_limit=stroke_limit, stop_drift=1.0)
-        if out["steps"] < n:
-            return 50.0                               # diverged
-        r = out["response"]
-        J, parts = _criteria(r[:, RESPONSE["interstory_drift"]], ref_peak, ref_l2)
-        stroke = float(np.max(np.abs(r[:, 3])))
-        J += 10.0 * max(0.0, stroke / stroke_limit - 1.0)   # the stroke guard is soft
-        history.append({"gains": g.__dict__, "J": J, "peak_stroke_m": stroke,
-                        "peak_force_N": float(np.max(np.abs(out["U"]))), **parts})
+
+        def rejected(J, why, zeta=None):
+            history.append({"gains": dataclasses.asdict(g), "J": J, "admissible": False,
+                            "violations": [why], "min_damping_ratio": zeta, "runs": []})
+            return J
+        try:
+            if abs(control_authority(model, g)) < 1e-6:
+                return rejected(100.0, "the control force has no effect on S")
+            ctrl = MRSMC(model, g.validate(), min_damping=min_damping)
+        except (UnstableGainsError, ParameterError) as exc:
+            return rejected(100.0, f"refused by the controller: {exc}")
+        zeta = min(m["damping_ratio"] for m in ctrl.modes)
+        if zeta < min_damping:                             # the damping constraint
+            return rejected(20.0 + 100.0 * (min_damping - zeta),
+                            f"zero-dynamics damping ratio {zeta:.3f} < {min_damping:g}", zeta)
+        runs = [run_case(g, c) for c in cases]
+        J = 0.0
+        for r in runs:
+            r["min_damping_ratio"] = zeta
+            if r["diverged"]:
+                return 50.0
+            J += float(np.mean(0.5 * (np.array(r["peak_amd_over_tmd"])
+                                      + np.array(r["l2_amd_over_tmd"])))
+                       + np.sum(np.maximum(0.0, np.array(r["peak_acc_amd_over_tmd"]) - 1.0)))
+        J /= len(runs)
+        bad = sorted({v for r in runs for v in violations(r, force_limit, stroke_limit, min_damping)
+                      if "drift not below" not in v})
+        J += 10.0 * len(bad)                           # hard constraints
+        history.append({"gains": dataclasses.asdict(g), "J": J, "admissible": not bad,
+                        "violations": bad, "min_damping_ratio": zeta, "runs": runs})
         if progress:
             print(f"\r  tune: {len(history):3d} runs, best J = {min(h['J'] for h in history):.4f}",
                   end="", file=sys.stderr, flush=True)
         return J
 
-    theta0 = np.array([math.log(start.a), start.b, math.log(start.C_c), start.w1, start.w2])
+    theta0 = np.array([math.log(start.a), math.log(abs(start.b)), math.log(start.C_c), start.w1,
+                       start.w2, math.log(start.T_f) if start.T_f > 0 else 0.0])
+    simplex = theta0 + np.vstack([np.zeros(6), np.diag([0.4, 0.4, 0.4, 0.2, 1.0, 0.4])])
     t0 = time.perf_counter()
     res = minimize(objective, theta0, method="Nelder-Mead",
-                   options={"maxfev": max_evaluations, "xatol": 1e-3, "fatol": 1e-4,
-                            "initial_simplex": theta0 + np.vstack([np.zeros(5),
-                                                                  np.diag([0.5, 0.3, 0.5, 0.3, 2.0])])})
+                   options={"maxfev": int(max_evaluations), "xatol": 1e-3, "fatol": 1e-4,
+                            "initial_simplex": simplex})
     if progress:
         print(file=sys.stderr)
-    best = min(history, key=lambda h: h["J"]) if history else None
+    admissible = [h for h in history if h["admissible"]]
+    best = min(admissible or history, key=lambda h: h["J"]) if history else None
     report = {"limits": {"force_limit_N": force_limit, "stroke_limit_m": stroke_limit},
-              "tune_duration_s": duration, "start_gains": start.__dict__,
-              "evaluations": len(history), "search_wall_s": time.perf_counter() - t0,
-              "objective": "mean over stories of (peak/peak_TMD + L2/L2_TMD)/2, true states, "
-                           f"first {duration:g} s; + 10 x stroke overshoot beyond the limit",
+              "min_damping_ratio": min_damping, "tune_duration_s": duration,
+              "training_records": [c["name"] for c in cases],
+              "start_gains": dataclasses.asdict(start), "evaluations": len(history),
+              "search_wall_s": time.perf_counter() - t0,
+              "objective": "mean over records and stories of (peak/peak_TMD + L2/L2_TMD)/2 "
+                           "+ floor-acceleration excess over the TMD's, true states; +10 per "
+                           "violated hard constraint",
               "best": best, "scipy_message": str(res.message)}
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "tune.json").write_text(json.dumps(report, indent=2))
-    if confirm and best is not None:
+    reasons = ["no gain set could be evaluated"] if best is None else list(best["violations"])
+    if best is not None and not best["admissible"]:
+        reasons.insert(0, "no evaluated gain set met the hard constraints")
+    if best is not None:
+        for r in best["runs"]:
+            reasons += [f"{r['record']} (search): {v}" for v in
+                        violations(r, force_limit, stroke_limit, min_damping) if "drift not" in v]
+    if confirm and best is not None and not reasons:
         sc = Scenario(record=scenario.record, pga=scenario.pga, duration=scenario.duration,
                       step=scenario.step, sets=scenario.sets, gains="tuned",
                       observer=scenario.observer, noise_rms=scenario.noise_rms,
                       custom_gains=GainSet(**best["gains"]), force_limit=force_limit,
                       stroke_limit=stroke_limit)
         kw = {} if fmu_dir is None else {"fmu_dir": fmu_dir}
-        m = run_scenario(sc, ["none", "tmd", "amd", "amd-oracle"], out_dir / "confirm",
-                         progress=progress, **kw)
-        report["confirmation"] = {"table3": m.get("table3"), "table3_oracle": m.get("table3_oracle"),
-                                  "amd": m["runs"]["amd"], "folder": str(out_dir / "confirm")}
-        (out_dir / "tune.json").write_text(json.dumps(report, indent=2))
+        m = run_scenario(sc, ["none", "tmd", "amd"], out_dir / "confirm", progress=progress, **kw)
+        amd = m["runs"]["amd"]
+        t3 = m.get("table3") or []
+        outcome = {**amd, "min_damping_ratio": best["min_damping_ratio"],
+                   "peak_amd_over_tmd": [r["peak_amd_over_tmd"] for r in t3],
+                   "l2_amd_over_tmd": [r["l2_amd_over_tmd"] for r in t3]}
+        if scenario.duration >= 2 * LATE_WINDOW_S:
+            outcome["static_force_share"] = (amd["mean_abs_force_last_20s_N"]
+                                             / max(amd["peak_applied_force_N"], 1e-300))
+        else:                                      # too short to judge settling
+            outcome.pop("settled", None)
+        report["confirmation"] = {"table3": t3, "amd": amd, "folder": str(out_dir / "confirm")}
+        reasons += [f"confirmation through the FMUs: {v}" for v in
+                    violations(outcome, force_limit, stroke_limit, min_damping)]
+    report["verdict"] = {"recommended": not reasons, "confirmed": bool(confirm and not reasons),
+                         "reasons": reasons}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    good, refused = out_dir / "tune.json", out_dir / "tune_refused.json"
+    for stale in (good, refused):
+        stale.unlink(missing_ok=True)
+    (good if not reasons else refused).write_text(json.dumps(report, indent=2))
     return report
 
 
 def load_tuned_gains(path: Path) -> GainSet:
     try:
         data = json.loads(Path(path).read_text())
+        if not data.get("verdict", {}).get("recommended", False):
+            raise ValueError("its verdict is not 'recommended'")
         return GainSet(**data["best"]["gains"])
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ParameterError(f"--gains {path}: not a tune.json with best.gains ({exc})") from None

@@ -3,7 +3,7 @@ stroke_limit (0: unlimited), the saturation, saturated_steps and U_unlimited out
 --force-limit / --stroke-limit and the refusal of bad values.
 
 The rule itself (which step is clipped, to what) is checked step by step on the core in
-test_controller_core.py::test_force_limit_clips_and_the_stroke_guard_stops_pushing_outwards;
+test_controller_core.py::test_force_limit_clips_and_the_stroke_constraint_only_restrains_outwards;
 here the FMU must reproduce it and report it.
 """
 import json
@@ -36,7 +36,7 @@ def run_oracle_fmus(fmu_dir, a_g, n, force_limit, stroke_limit):
     m = Master(comps, sysdef.connections,
                external={dst: sig[src] for dst, src in sysdef.external.items()},
                record=record, unconnected_ok=sysdef.left_at_start)
-    sc = Scenario(record=elcentro_peer(), duration=n * 0.001, noise_rms=0.0,
+    sc = Scenario(record=elcentro_peer(), duration=n * 0.001, noise_rms=0.0, gains="default",
                   force_limit=force_limit, stroke_limit=stroke_limit)
     names = {inst for inst, _ in sysdef.instances}
     sv = {k: v for k, v in start_values(sc, "amd-oracle", False).items() if k in names}
@@ -92,8 +92,8 @@ def run_cli(*args, cwd=None):
 def test_cli_limits_reach_the_controller(tmp_path, fmu_dir):
     out = tmp_path / "r"
     p = run_cli("run", "--duration", "6", "--strategies", "amd-oracle", "--force-limit", "3e5",
-                "--stroke-limit", "0.4", "--out", str(out), "--fmus", str(fmu_dir), "--quiet",
-                "--no-figures", "--noise", "0.01", "--csv")
+                "--stroke-limit", "0.4", "--gains", "default", "--out", str(out), "--fmus",
+                str(fmu_dir), "--quiet", "--no-figures", "--noise", "0.01", "--csv")
     assert p.returncode == 0, p.stderr
     m = json.loads((out / "metrics.json").read_text())
     r = m["runs"]["amd-oracle"]
@@ -151,5 +151,5 @@ def test_cli_refuses_non_numbers(tmp_path, option, value, message):
 def test_tune_refuses_non_positive_limits(tmp_path, args):
     p = run_cli("tune", *args, "--no-confirm", "--quiet", "--out", str(tmp_path / "t"))
     assert p.returncode == 2
-    assert "--force-limit and --stroke-limit must be positive" in p.stderr
+    assert f"{args[0]} {float(args[1])!r}: must be a positive number" in p.stderr
     assert not (tmp_path / "t" / "tune.json").exists()

@@ -58,14 +58,14 @@ def test_tune_command_writes_gains_that_run_uses(tmp_path, fmu_dir):
     g = rep["best"]["gains"]
     # at most 6 proposals; those with unstable zero dynamics are rejected unsimulated
     assert 1 <= rep["evaluations"] <= 6
-    assert rep["limits"] == {"force_limit_N": 1e6, "stroke_limit_m": 0.6}
+    assert rep["limits"] == {"force_limit_N": 1e6, "stroke_limit_m": 0.7}
     assert zero_dynamics_growth_rate(g["a"], g["b"]) < 0
     assert f"best gains ({rep['evaluations']} runs" in p.stdout and f"C_c = {g['C_c']:.4g}" in p.stdout
     assert "confirmed through the FMUs" in p.stdout
     # the confirmation ran the tuned gains through the FMUs, with the limits
     conf = json.loads((out / "confirm" / "metrics.json").read_text())
     assert conf["scenario"]["gains"] == "tuned" and conf["scenario"]["gain_values"] == g
-    assert conf["scenario"]["force_limit_N"] == 1e6 and conf["scenario"]["stroke_limit_m"] == 0.6
+    assert conf["scenario"]["force_limit_N"] == 1e6 and conf["scenario"]["stroke_limit_m"] == 0.7
     assert conf["runs"]["amd"]["peak_force_N"] <= 1e6
     # and run takes the file
     r = tmp_path / "r"
@@ -102,7 +102,7 @@ def test_bench_refuses_an_unknown_record(fmu_dir):
 @pytest.mark.parametrize("args, message", [
     (("--set", "k_1"), "--set 'k_1': expected NAME=VALUE"),
     (("--set", "plantx.k_1=3"), "--set: no instance 'plantx' (plant, estimator, controller)"),
-    (("--gains", "fancy"), "--gains 'fancy': expected paper, default or a tune.json file"),
+    (("--gains", "fancy"), "--gains 'fancy': expected paper, default, practical or a tune.json file"),
     (("--gains", "{tmp}/missing.json"), "missing.json: not a tune.json with best.gains"),
     (("--gains", "{tmp}/empty.json"), "empty.json: not a tune.json with best.gains"),
     (("--gains", "{tmp}/garbled.json"), "garbled.json: not a tune.json with best.gains"),

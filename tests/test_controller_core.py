@@ -11,10 +11,28 @@ from amdcosim_physics import (GAIN_SETS, MRSMC, RESPONSE, GainSet, ObserverSetti
                               simulate, state_derivative, zero_dynamics_eigenvalues)
 
 
-def test_the_law_makes_the_sliding_dynamics_exact(elcentro_490):
-    """With true states: m_s dS/dt = -a m_s (a_g + D sat(S)) at every step."""
+def surface_rate(g, ctrl, x, xd, r, rd):
+    """dS/dt written out from the plant's right-hand side ``xd``, the reference model and
+    the filters' equations (washout T_w, lag T_f: docs/controller.md)."""
+    q, dq, ddq = x[2] - g.w1 * r[2], x[6] - g.w1 * r[6], xd[6] - g.w1 * rd[6]
+    h, dh, ddh = q, dq, ddq
+    if g.T_w > 0:
+        h, dh = q - ctrl.qbar, dq - (q - ctrl.qbar) / g.T_w
+        ddh = ddq - dh / g.T_w
+    f, df, ddf = h, dh, ddh
+    if g.T_f > 0:
+        df = (h - ctrl.f_lag) / g.T_f
+        ddf = (dh - df) / g.T_f
+    return g.C_c * (g.a * df + g.b * (x[7] - g.w2 * r[7])) + g.a * ddf + g.b * (xd[7] - g.w2 * rd[7])
+
+
+@pytest.mark.parametrize("name", ["default", "practical"])
+def test_the_law_makes_the_sliding_dynamics_exact(elcentro_490, name):
+    """With true states: m_s dS/dt = -a m_s (c_q a_g + D sat(S)) at every step (c_q = 0 with
+    the lag: the floor-3 error then carries no acceleration)."""
     model = PlantModel.build(configuration="amd")
-    g = GAIN_SETS["default"]
+    g = GAIN_SETS[name]
+    c_q = 0.0 if g.T_f > 0 else 1.0
     ctrl = MRSMC(model, g)
     sim = PlantSimulator(model)
     p = model.parameters()
@@ -24,11 +42,9 @@ def test_the_law_makes_the_sliding_dynamics_exact(elcentro_490):
         U = ctrl.step(sim.x, model.structure.alpha[2], model.structure.k[2], elcentro_490[k], 0.001)
         # dS/dt from the plant's right-hand side with this U and the reference model's
         xd = state_derivative(sim.x, elcentro_490[k], U, p, model.config)
-        rd = ctrl.ref_dot
-        dS = (g.C_c * (g.a * (sim.x[6] - g.w1 * ctrl.ref[6]) + g.b * (sim.x[7] - g.w2 * ctrl.ref[7]))
-              + g.a * (xd[6] - g.w1 * rd[6]) + g.b * (xd[7] - g.w2 * rd[7]))
+        dS = surface_rate(g, ctrl, sim.x, xd, ctrl.ref, ctrl.ref_dot)
         S = ctrl.sliding_surface
-        want = -g.a * (elcentro_490[k] + g.D * (2 / math.pi) * math.atan(g.sharpness * S))
+        want = -g.a * (c_q * elcentro_490[k] + g.D * (2 / math.pi) * math.atan(g.sharpness * S))
         worst = max(worst, abs(dS - want) / (abs(want) + 1e-3))
     assert worst < 1e-9
 
@@ -105,31 +121,32 @@ def _limited_loop(a_g, n, force_limit, stroke_limit):
     return np.array(rows)
 
 
-def test_force_limit_clips_and_the_stroke_guard_stops_pushing_outwards(elcentro_490):
-    """The documented limits (docs/controller.md), step by step: beyond |x_4| > stroke_limit
-    U is replaced by F_d when U - F_d has the sign of x_4 (bit 2); |U| > force_limit is
-    clipped to the limit with U's sign (bit 1); otherwise U is the law's U."""
+def test_force_limit_clips_and_the_stroke_constraint_only_restrains_outwards(elcentro_490):
+    """The documented limits (docs/controller.md), step by step: without a flag U is the
+    law's U; the stroke constraint (bit 2) only ever makes U less outward (towards -sign x_4);
+    |U| > force_limit is clipped to the limit (bit 1); the stroke stays within the limit."""
     F, L = 3e5, 0.4
     r = _limited_loop(elcentro_490, 15000, F, L)
     U, Uu, sat, x4, F_d = r.T
     sat = sat.astype(int)
-    guard = (np.abs(x4) > L) & ((Uu - F_d) * x4 > 0)
-    assert np.array_equal(sat & 2 != 0, guard)
-    after_guard = np.where(guard, F_d, Uu)
-    clip = np.abs(after_guard) > F
-    assert np.array_equal(sat & 1 != 0, clip)
-    np.testing.assert_array_equal(U, np.where(clip, np.copysign(F, after_guard), after_guard))
-    assert np.count_nonzero(guard) > 100 and np.count_nonzero(clip) > 100   # both really acted
+    free = sat == 0
+    np.testing.assert_array_equal(U[free], Uu[free])
+    stroke = (sat & 2 != 0)
+    s = np.where(x4 >= 0, 1.0, -1.0)
+    clipped = sat & 1 != 0
+    assert np.all(((U - Uu) * s)[stroke & ~clipped] < 0)
+    assert np.all(np.abs(U[clipped]) == F) and np.all(np.abs(U[~clipped]) <= F)
+    assert np.count_nonzero(stroke) > 100 and np.count_nonzero(clipped) > 100   # both acted
     assert np.max(np.abs(U)) <= F and np.max(np.abs(Uu)) > 2 * F
+    assert np.max(np.abs(x4)) <= L
 
 
-@pytest.mark.xfail(reason="stroke guard is soft (docs/controller.md): 0.4 m limit, 1.43 m peak "
-                          "stroke with the true states (issue 10 redesigns the guard)", strict=False)
-def test_the_stroke_guard_bounds_the_stroke(elcentro_490):
-    """What a user expects of stroke_limit: the stroke stays within 10 % of it."""
+def test_the_stroke_constraint_bounds_the_stroke_without_a_force_limit(elcentro_490):
+    """What a user expects of stroke_limit (the soft guard before issue 10 let it reach
+    1.43 m for 0.4 m): the stroke stays within the limit."""
     r = _limited_loop(elcentro_490, 15000, np.inf, 0.4)
     assert np.count_nonzero(r[:, 2].astype(int) & 2) > 0
-    assert np.max(np.abs(r[:, 3])) <= 1.1 * 0.4
+    assert np.max(np.abs(r[:, 3])) <= 0.4
 
 
 def test_default_gains_with_the_ukf_beat_the_tmd_on_every_story(elcentro_490):
@@ -146,16 +163,19 @@ def test_default_gains_with_the_ukf_beat_the_tmd_on_every_story(elcentro_490):
     assert np.all(amd < tmd)
 
 
-def test_tune_improves_on_failing_start_gains_and_simulates_only_stable_ones(tmp_path, monkeypatch):
-    """A short search from gains that do not beat the TMD on the window (J = 1.0024 > 1):
-    every gain set the search simulates has stable zero dynamics by the test's own
-    eigenproblem, its objective recomputed here from the simulated drifts matches, the
-    reported best is the minimum of them, and it beats the TMD (J < 1)."""
+def test_tune_improves_on_failing_start_gains_and_simulates_only_admissible_ones(tmp_path,
+                                                                                  monkeypatch):
+    """A short search from lagged gains that do not beat the TMD on the window: every gain
+    set the search simulates has zero dynamics damped >= 0.05, respects the limits, its
+    objective recomputed here from the simulated drifts and accelerations matches, the
+    reported best is the minimum of them, beats the TMD (J < 1) and is recommended exactly
+    when every story beats the TMD."""
     import amd_cosim.tune as tune_mod
     from amd_cosim.tune import load_tuned_gains
     from amd_cosim.records import elcentro_peer
     from amd_cosim.scenario import Scenario
-    start = GainSet(C_c=0.5, a=0.5, b=-0.5, w1=1.0, w2=1.0, D=4.9)
+    # tracks 1.05 x the TMD reference: J = 1.058 on the window (measured), zeta >= 0.081
+    start = GainSet(C_c=0.5, a=0.5, b=-0.0625, w1=1.05, w2=1.05, D=4.9, T_w=3.0, T_f=0.1)
     sc = Scenario(record=elcentro_peer(), duration=6.0, custom_gains=start, gains="tuned")
     simulated = []
     real_loop = tune_mod.closed_loop_inprocess
@@ -166,26 +186,39 @@ def test_tune_improves_on_failing_start_gains_and_simulates_only_stable_ones(tmp
         return out
 
     monkeypatch.setattr(tune_mod, "closed_loop_inprocess", recording_loop)
-    report = tune_mod.tune(sc, force_limit=1e6, stroke_limit=1.0, duration=6.0,
+    report = tune_mod.tune(sc, force_limit=1e6, stroke_limit=0.7, duration=6.0,
                            max_evaluations=30, out_dir=tmp_path, confirm=False, progress=False)
     a_g = sc.ground_acceleration()
-    drift = RESPONSE["interstory_drift"]
-    tmd = simulate(PlantModel.build(configuration="tmd"), a_g[:6000], 0.001)[:, drift]
-    peak_t, l2_t = np.max(np.abs(tmd), axis=0), np.sqrt(np.sum(tmd ** 2, axis=0))
+    drift, acc = RESPONSE["interstory_drift"], RESPONSE["abs_acceleration"]
+    tmd = simulate(PlantModel.build(configuration="tmd"), a_g[:6000], 0.001)
+    peak_t = np.max(np.abs(tmd[:, drift]), axis=0)
+    l2_t = np.sqrt(np.sum(tmd[:, drift] ** 2, axis=0))
+    acc_t = np.max(np.abs(tmd[:, acc][:, :3]), axis=0)
 
-    def J(out):     # docs/controller.md: mean of (peak/peak_TMD + L2/L2_TMD)/2 + stroke penalty
+    def J(out):     # docs/controller.md: drift ratios plus the floor-acceleration excess
         d = out["response"][:, drift]
         j = np.mean((np.max(np.abs(d), axis=0) / peak_t + np.sqrt(np.sum(d ** 2, axis=0)) / l2_t) / 2)
-        return j + 10 * max(0.0, np.max(np.abs(out["response"][:, 3])) / 1.0 - 1)
+        a = np.max(np.abs(out["response"][:, acc][:, :3]), axis=0) / acc_t
+        return j + np.sum(np.maximum(0.0, a - 1.0))
 
-    assert len(simulated) == report["evaluations"] >= 20
+    model = PlantModel.build(configuration="amd")
+    assert len(simulated) >= 15
     js = []
     for g, out in simulated:
-        assert zero_dynamics_growth_rate(g.a, g.b) < 0, g
+        assert min(m["damping_ratio"] for m in MRSMC(model, g).modes) >= 0.05, g
         assert out["steps"] == 6000 and np.max(np.abs(out["U"])) <= 1e6
+        assert np.max(np.abs(out["response"][:, 3])) <= 0.7
         js.append(J(out))
     assert J(simulated[0][1]) > 1.0          # the start gains do not pass on their own
     assert simulated[0][0] == start
     assert report["best"]["J"] == pytest.approx(min(js), rel=1e-12)
-    assert report["best"]["J"] < 0.9         # measured 0.776 after 27 simulated sets
-    assert load_tuned_gains(tmp_path / "tune.json") == GainSet(**report["best"]["gains"])
+    assert report["best"]["J"] < 0.95
+    r = report["best"]["runs"][0]
+    beats = all(v < 1 for v in r["peak_amd_over_tmd"] + r["l2_amd_over_tmd"])
+    assert report["verdict"]["recommended"] == beats and not report["verdict"]["confirmed"]
+    if beats:
+        assert load_tuned_gains(tmp_path / "tune.json") == GainSet(**report["best"]["gains"])
+    else:
+        assert not (tmp_path / "tune.json").exists()
+        with pytest.raises(ParameterError, match="its verdict is not 'recommended'"):
+            load_tuned_gains(tmp_path / "tune_refused.json")

@@ -45,7 +45,7 @@ EXPECTED_CONNECTIONS = (
     + [(f"estimator.{n}", f"controller.{n}") for n in (
         "est_displacement_2", "est_displacement_3", "est_damper_stroke", "est_velocity_2",
         "est_velocity_3", "est_damper_velocity", "est_hysteretic_state_3", "est_k_3", "est_alpha")]
-    + [("controller.U", "plant.U"), ("controller.U", "estimator.U")]
+    + [("controller.U", "plant.U"), ("plant.actuator_force", "estimator.U")]   # the applied U
     + [("ground_motion.a_g", f"{c}.a_g") for c in ("plant", "estimator", "controller")])
 
 

@@ -38,6 +38,9 @@ _GAINS = (
     ("w2", "1", "x_d4 = w2 x_m4"),
     ("D", "m/s2", "switching gain D, a bound of |a_g| (eq. 14)"),
     ("sharpness", "s/m", "kappa in sat(S) = (2/pi) arctan(kappa S), the smooth sign(S)"),
+    ("T_w", "s", "washout time constant of the floor-3 error: x_3 - w1 x_m3 is tracked relative "
+                 "to its slowly varying equilibrium (0: none, the paper's surface)"),
+    ("T_f", "s", "lag time constant of the floor-3 error in e (0: none, the paper's surface)"),
 )
 
 
@@ -86,7 +89,12 @@ class AmdController(Fmi2Slave):
         self.saturated_steps = 0
         self.port("saturated_steps", OUTPUT, int, start=0, depends_on=(),
                   description="number of steps so far with a force or stroke limit active")
-        self._derived = {"effective_top_mass": 0.0, "zero_dynamics_growth_rate": 0.0}
+        self._derived = {"effective_top_mass": 0.0, "zero_dynamics_growth_rate": 0.0,
+                         "zero_dynamics_min_damping_ratio": 0.0}
+        self.port("zero_dynamics_min_damping_ratio", CALCULATED, unit="1", start=0.0,
+                  description="smallest damping ratio of the zero-dynamics modes (a warning "
+                              "is logged below 0.05)",
+                  getter=lambda: self._derived["zero_dynamics_min_damping_ratio"])
         self.port("effective_top_mass", CALCULATED, unit="kg", start=0.0,
                   description="m_3 + m_a (1 - a/b): floor 3 plus damper on S = 0",
                   getter=lambda: self._derived["effective_top_mass"])
@@ -106,6 +114,10 @@ class AmdController(Fmi2Slave):
         self.saturated_steps = 0
         self._derived["effective_top_mass"] = self._ctrl.m_eff
         self._derived["zero_dynamics_growth_rate"] = float(np.max(self._ctrl.eigenvalues.real))
+        self._derived["zero_dynamics_min_damping_ratio"] = min(
+            m["damping_ratio"] for m in self._ctrl.modes)
+        for text in self._ctrl.warnings:
+            self.log(f"{self.instance_name}: {text}", Fmi2Status.warning)
         if not self._ctrl.stable:
             self.log(f"{self.instance_name}: running with unstable gains: "
                      f"{self._ctrl.instability_message()}", Fmi2Status.warning)

@@ -63,8 +63,26 @@ _RESPONSE_PORTS = {
         ("energy_elastic", "J", "energy stored in the linear springs (alpha k, k_a)"),
         ("energy_viscous", "J", "energy dissipated by the dashpots (c_i, c_a)"),
         ("energy_hysteretic", "J", "work of the hysteretic story forces (1-alpha) k Dy z"),
+        ("energy_endstop", "J", "work absorbed by the damper's end-stops int -f_stop dx_4 dt"),
+    ],
+    "actuator": [
+        ("actuator_force", "N", "U applied to the damper (after the actuator's delay, lag and "
+                                "force limit)"),
+        ("endstop_force", "N", "f_stop: force of the end-stops on the damper mass (impact force)"),
     ],
 }
+
+#: the physical actuator and the end-stops: port -> (unit, start, description)
+_ACTUATOR_PARAMETERS = (
+    ("stroke_max", "m", 0.0, "end-stops at |x_4| = stroke_max (0: no end-stops)"),
+    ("k_stop", "N/m", 5e8, "stiffness of the end-stops beyond stroke_max"),
+    ("c_stop", "N.s/m", 3e6, "damping of the end-stops beyond stroke_max (they never pull)"),
+    ("actuator_force_limit", "N", 0.0, "the actuator delivers |U| <= actuator_force_limit "
+                                       "(0: unlimited)"),
+    ("actuator_lag", "s", 0.0, "first-order lag time constant of the actuator (0: none)"),
+    ("actuator_delay", "s", 0.0, "pure time delay of the actuator, a whole number of "
+                                 "communication steps (0: none)"),
+)
 
 
 class AmdPlant(Fmi2Slave):
@@ -83,6 +101,8 @@ class AmdPlant(Fmi2Slave):
                   description="RMS of the Gaussian noise added to measured accelerations")
         self.port("noise_seed", PARAMETER, int, start=0,
                   description="seed of the sensor-noise generator")
+        for name, unit, start, text in _ACTUATOR_PARAMETERS:
+            self.port(name, PARAMETER, unit=unit, start=start, description=text)
         self.port("a_g", INPUT, unit="m/s2", start=0.0,
                   description="ground acceleration a_g")
         self.port("U", INPUT, unit="N", start=0.0,
@@ -113,9 +133,15 @@ class AmdPlant(Fmi2Slave):
 
     def initialize(self):
         model = model_from_parameters(self, core, per_story_boucwen=True)
+        model = model._replace(damper=core.DamperParameters(
+            model.damper.m_a, model.damper.k_a, model.damper.c_a, float(self.stroke_max),
+            float(self.k_stop), float(self.c_stop)).validate())
+        limit = float(self.actuator_force_limit)
+        actuator = core.Actuator(force_limit=limit if limit != 0 else float("inf"),
+                                 lag=float(self.actuator_lag), delay=float(self.actuator_delay))
         self._sim = core.PlantSimulator(model, substeps=int(self.substeps),
                                         noise_rms=float(self.noise_rms),
-                                        noise_seed=int(self.noise_seed))
+                                        noise_seed=int(self.noise_seed), actuator=actuator)
         self._response = self._sim.response
         omega, _ = core.natural_frequencies(model.structure)
         for i in range(3):
