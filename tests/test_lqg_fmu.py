@@ -1,4 +1,6 @@
 """The LQG controller FMU: equal to its core in the loop, its design readable, its refusals."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -28,7 +30,9 @@ def test_the_lqg_loop_through_fmus_equals_the_loop_on_the_cores(fmu_dir, elcentr
                        wiring=wiring)
     assert "estimator" not in res.data
     model = PlantModel.build(configuration="amd")
-    core = measured_loop_inprocess(model, LQGController(model, LQGWeights(noise_rms=0.05), 0.001,
+    # the limits are physical in the plant too (issue 10): end-stops at the stroke limit
+    plant = model._replace(damper=dataclasses.replace(model.damper, stroke_max=0.05))
+    core = measured_loop_inprocess(plant, LQGController(model, LQGWeights(noise_rms=0.05), 0.001,
                                                         3e5, 0.05),
                                    a_g, 0.001, n, noise_rms=0.05)
     np.testing.assert_array_equal(res["controller.U"], core["U"])
