@@ -384,8 +384,10 @@ static fmi2Status status_of(Instance *c, const char *function, PyObject *result)
         /* Ctrl-C in a Python host, taken by the slave's code: hand it back to the host,
          * which raises KeyboardInterrupt as soon as the call returns to its Python code */
         py.ErrClear();
-        py.ErrSetInterrupt();
+        /* log first: a Python logger callback run after the re-armed interrupt would
+         * take the KeyboardInterrupt itself (and ctypes would swallow it there) */
         log_msg(c, fmi2Error, "logStatusError", "%s: %s interrupted", c->name, function);
+        py.ErrSetInterrupt();
         return fmi2Error;
     }
     if (result == NULL) {
