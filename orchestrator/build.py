@@ -251,6 +251,9 @@ def ensure_built(out: Path | str = DEFAULT_OUT, names=None) -> dict[str, Path]:
     stale = [n for n in names
              if not fmu_path(n, out).exists() or fmu_path(n, out).stat().st_mtime < newest_source]
     if stale:
+        print(f"building the {', '.join(stale)} FMU{'s' if len(stale) > 1 else ''} into {out}/ "
+              "(missing or older than their sources; pythonfmu, a few seconds each)",
+              file=sys.stderr)
         build_all(out, stale)
     return {n: fmu_path(n, out) for n in names}
 

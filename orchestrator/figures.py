@@ -15,9 +15,9 @@ def _plt():
     return plt
 
 
-def _save(plt, fig, path: Path, paths: list) -> None:
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+def _save(plt, fig, path: Path, paths: list, rect=None, dpi: int = 110) -> None:
+    fig.tight_layout(rect=rect)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
     paths.append(path)
 
@@ -111,63 +111,119 @@ def identification_figures(runs: dict, out: Path) -> list[Path]:
     return paths
 
 
-_STYLE = {"none": dict(color="0.55", lw=0.9), "tmd": dict(color="tab:blue", lw=0.9),
-          "amd": dict(color="tab:red", lw=0.9), "amd-oracle": dict(color="tab:green", lw=0.8, ls="--")}
+_STYLE = {"none": dict(color="0.45", lw=1.6), "tmd": dict(color="tab:blue", lw=1.1),
+          "amd": dict(color="tab:red", lw=1.1), "amd-oracle": dict(color="tab:green", lw=0.9, ls="--")}
+
+#: what each plot shows, in the field's terms: (unit label, scale from SI)
+_MM, _KN = ("mm", 1e3), ("kN", 1e-3)
+#: the ground-motion panel and the sign convention of the actuator force
+U_SIGN = ("sign of U: U > 0 pushes the damper mass in the +x direction (that of the "
+          "displacements) and floor 3 in -x (the reaction)")
+SLIDING_NOTE = ("S = C_c e + de/dt (eq. 12), e = a (x_3 - w1 x_m3) + b (x_4 - w2 x_m4): "
+                "the MRSMC drives S to 0, where e decays as de/dt = -C_c e")
 
 
-def control_figures(results: dict, out: Path) -> list[Path]:
-    """Figs. 8-12: story displacements and drifts per strategy, damper strokes,
-    actuator force and sliding surface."""
+def strong_motion_window(t: np.ndarray, a_g: np.ndarray, width: float = 10.0) -> tuple[float, float]:
+    """From the time 5 % of the Arias intensity (int a_g^2 dt) is reached, ``width`` seconds
+    or up to the 95 % time if earlier (the significant duration D5-95)."""
+    e = np.cumsum(a_g ** 2)
+    if e[-1] <= 0:
+        return float(t[0]), float(t[-1])
+    t5 = float(t[np.searchsorted(e, 0.05 * e[-1])])
+    t95 = float(t[min(np.searchsorted(e, 0.95 * e[-1]), len(t) - 1)])
+    return t5, max(min(t95, t5 + width), t5 + 1.0)
+
+
+def _label(strategy: str, controller: str = "mrsmc") -> str:
+    from .scenario import strategy_label
+    return strategy_label(strategy, controller)
+
+
+def _full_and_zoom(plt, rows: list[tuple[str, str, float]], results: dict, title: str,
+                   ground: tuple[np.ndarray, np.ndarray], window, note: str | None = None,
+                   controller: str = "mrsmc"):
+    """A figure of ``rows`` (signal, y label, scale), whole record on the left and the strong
+    motion on the right, the ground acceleration on top of both."""
+    n = len(rows) + 1
+    fig, axes = plt.subplots(n, 2, figsize=(13, 1.9 * n + 0.8), sharex="col",
+                             gridspec_kw={"width_ratios": [1.6, 1]}, squeeze=False)
+    t_g, a_g = ground
+    for col in (0, 1):
+        ax = axes[0][col]
+        sel = _thin(len(t_g)) if col == 0 else (t_g >= window[0]) & (t_g <= window[1])
+        ax.plot(t_g[sel], a_g[sel], color="k", lw=0.7)
+        ax.set_ylabel("ground a_g\n(m/s2)")
+    axes[0][0].set_title("whole run")
+    axes[0][1].set_title(f"strong motion, {window[0]:.1f}-{window[1]:.1f} s")
+    for r, (signal, ylabel, scale) in enumerate(rows, start=1):
+        for col in (0, 1):
+            ax = axes[r][col]
+            for strategy, res in results.items():
+                inst, name = signal.split(".", 1)
+                if name not in res.names.get(inst, []):
+                    continue
+                t = res.time
+                sel = _thin(len(t)) if col == 0 else (t >= window[0]) & (t <= window[1])
+                ax.plot(t[sel], res[signal][sel] * scale, label=_label(strategy, controller),
+                        **_STYLE.get(strategy, {}))
+            ax.set_ylabel(ylabel)
+            ax.grid(alpha=0.3)
+        axes[r][0].axvspan(*window, color="0.9", zorder=0)
+    axes[0][0].axvspan(*window, color="0.9", zorder=0)
+    for col in (0, 1):
+        axes[-1][col].set_xlabel("time (s)")
+    handles, labels = axes[1][0].get_legend_handles_labels()
+    fig.suptitle(title, y=0.995)
+    fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.965),
+               ncol=len(labels), fontsize=9, frameon=False)
+    if note:
+        fig.text(0.01, 0.005, note, fontsize=8, ha="left", va="bottom")
+    return fig
+
+
+def control_figures(results: dict, out: Path, a_g: np.ndarray | None = None,
+                    step: float | None = None, controller: str = "mrsmc") -> list[Path]:
+    """Figs. 8-12 of the paper and the floor accelerations, for engineers: each with the
+    ground acceleration on top, the whole run beside a zoom on the strong motion, strategies
+    labelled uncontrolled / passive TMD / active MRSMC + UKF, SI units scaled to mm, kN."""
     plt = _plt()
     paths = []
+    any_res = next(iter(results.values()))
+    if a_g is None:
+        t_g, a_g = any_res.time, np.zeros(len(any_res.time))
+    else:
+        t_g = np.arange(len(a_g)) * step
+    window = strong_motion_window(t_g, a_g)
+    ground = (t_g, a_g)
 
-    def save(fig, name):
-        _save(plt, fig, out / name, paths)
+    def save(fig, name):        # room for the title, the legend and the note
+        _save(plt, fig, out / name, paths, rect=(0, 0.02, 1, 0.93), dpi=100)
 
-    for fname, title, names in (
-            ("fig8_story_displacements.png", "Fig. 8: story displacements",
-             [f"displacement_{i}" for i in (1, 2, 3)]),
-            ("fig9_interstory_drifts.png", "Fig. 9: interstory drifts",
-             [f"interstory_drift_{i}" for i in (1, 2, 3)])):
-        fig, axes = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True)
-        for ax, v in zip(axes, names):
-            for strategy, res in results.items():
-                s = _thin(len(res.time))
-                ax.plot(res.time[s], res[f"plant.{v}"][s], label=strategy,
-                        **_STYLE.get(strategy, {}))
-            ax.set_ylabel(f"{v} (m)")
-        axes[0].legend(fontsize=8, ncol=4)
-        axes[-1].set_xlabel("time (s)")
-        fig.suptitle(title)
-        save(fig, fname)
-
-    damped = {k: r for k, r in results.items() if k in ("tmd", "amd", "amd-oracle")}
-    if damped:
-        fig, ax = plt.subplots(figsize=(10, 3.5))
-        for strategy, res in damped.items():
-            s = _thin(len(res.time))
-            ax.plot(res.time[s], res["plant.damper_stroke"][s], label=strategy,
-                    **_STYLE.get(strategy, {}))
-        ax.set_ylabel("damper stroke x_4 (m)")
-        ax.set_xlabel("time (s)")
-        ax.legend(fontsize=8)
-        ax.set_title("Fig. 10: responses of the AMD and TMD")
-        save(fig, "fig10_damper_stroke.png")
+    specs = [
+        ("fig8_story_displacements.png", "Fig. 8: floor displacements relative to the ground",
+         [(f"plant.displacement_{i}", f"floor {i}\nx_{i} (mm)", 1e3) for i in (1, 2, 3)], None),
+        ("fig9_interstory_drifts.png", "Fig. 9: interstory drifts",
+         [(f"plant.interstory_drift_{i}", f"story {i}\ndrift (mm)", 1e3) for i in (1, 2, 3)], None),
+        ("fig13_floor_accelerations.png", "Floor accelerations (absolute)",
+         [(f"plant.abs_acceleration_{i}", f"floor {i}\n(m/s2)", 1.0) for i in (1, 2, 3)], None),
+    ]
+    damped = {k: r for k, r in results.items() if "damper_stroke" in r.names.get("plant", [])
+              and k != "none"}
     active = {k: r for k, r in results.items() if "controller" in r.data}
-    for fname, title, var, unit, scale in (
-            ("fig11_actuator_force.png", "Fig. 11: applied active force", "U", "kN", 1e-3),
-            ("fig12_sliding_surface.png", "Fig. 12: sliding surface", "sliding_surface", "m/s", 1.0)):
+    for fname, title, rows, note in specs:
+        save(_full_and_zoom(plt, rows, results, title, ground, window, note, controller), fname)
+    if damped:
+        save(_full_and_zoom(plt, [("plant.damper_stroke", "stroke x_4\n(mm)", 1e3)], damped,
+                            "Fig. 10: damper stroke x_4 (relative to floor 3)", ground, window,
+                            controller=controller),
+             "fig10_damper_stroke.png")
+    for fname, title, var, ylabel, scale, note in (
+            ("fig11_actuator_force.png", "Fig. 11: actuator force U", "U", "force U\n(kN)", 1e-3,
+             U_SIGN),
+            ("fig12_sliding_surface.png", "Fig. 12: sliding surface S", "sliding_surface",
+             "S (m/s)", 1.0, SLIDING_NOTE)):
         runs = {k: r for k, r in active.items() if var in r.names["controller"]}
-        if not runs:
-            continue
-        fig, ax = plt.subplots(figsize=(10, 3.5))
-        for strategy, res in runs.items():
-            s = _thin(len(res.time))
-            ax.plot(res.time[s], res[f"controller.{var}"][s] * scale, label=strategy,
-                    **_STYLE.get(strategy, {}))
-        ax.set_ylabel(f"{var} ({unit})")
-        ax.set_xlabel("time (s)")
-        ax.legend(fontsize=8)
-        ax.set_title(title)
-        save(fig, fname)
+        if runs:           # the sliding surface is the MRSMC's only
+            save(_full_and_zoom(plt, [(f"controller.{var}", ylabel, scale)], runs, title, ground,
+                                window, note=note, controller=controller), fname)
     return paths

@@ -160,9 +160,11 @@ def print_table2(report: dict, file=sys.stdout) -> None:
     sc = report["scenario"]
     print(f"Table 2: {sc['record']} at {sc['pga_m_s2']:g} m/s2, {sc['duration_s']:g} s, "
           f"{sc['configuration']}, sensor noise {sc['noise_rms_m_s2']:g} m/s2 RMS", file=file)
+    #: one width per column, each at least two wider than its header, so headers never touch
+    w_est = {o: max(15, len(o) + 6) for o in obs}
     head = f"{'parameter':<19}{'true':>11}{'initial':>11}"
     for o in obs:
-        head += f"{o + ' est':>15}{'err %':>8}"
+        head += f"{o + ' est.':>{w_est[o]}}{'err %':>8}"
     head += f"{'paper mod.':>12}{'err %':>7}{'paper acc.':>12}{'err %':>7}"
     print(head, file=file)
     first = report["observers"][obs[0]]
@@ -172,7 +174,7 @@ def print_table2(report: dict, file=sys.stdout) -> None:
         line = f"{name:<19}{e['true']:>11.5g}{e['initial']:>11.5g}"
         for o in obs:
             r = report["observers"][o][group][name]
-            line += f"{r['estimate']:>15.5g}{r['error_pct']:>8.2f}"
+            line += f"{r['estimate']:>{w_est[o]}.5g}{r['error_pct']:>8.2f}"
         return line
 
     for p in PARAMETER_NAMES:

@@ -202,9 +202,14 @@ def read_plain(path: str | Path, units: str, dt: float | None = None, layout: st
 
 
 def shared_data_dir() -> Path:
-    """``AMD_COSIM_DATA`` if set, else ``../shared/data`` from the working directory."""
+    """``AMD_COSIM_DATA`` if set, else the first ``shared/data`` holding the S00E record in a
+    folder above the installed package (``../shared/data`` beside the project for a checkout
+    or an editable install), never relative to the working directory."""
     env = os.environ.get("AMD_COSIM_DATA")
-    return Path(env) if env else Path("..") / "shared" / "data"
+    if env:
+        return Path(env)
+    candidates = [p / "shared" / "data" for p in Path(__file__).resolve().parents[1:]]
+    return next((c for c in candidates if (c / SHARED_S00E).is_file()), candidates[0])
 
 
 def elcentro_peer() -> GroundMotion:
@@ -225,7 +230,10 @@ def elcentro_s00e(data_dir: str | Path | None = None) -> GroundMotion:
     path = Path(data_dir) if data_dir else shared_data_dir()
     path = path / SHARED_S00E
     if not path.exists():
-        raise RecordError(f"{path}: not found (set AMD_COSIM_DATA to the folder holding {SHARED_S00E})")
+        where = ("$AMD_COSIM_DATA" if os.environ.get("AMD_COSIM_DATA") else
+                 f"shared/data in the folders above {Path(__file__).resolve().parent}")
+        raise RecordError(f"{path}: not found in {where} (set AMD_COSIM_DATA to the folder "
+                          f"holding {SHARED_S00E})")
     return read_plain(path, "cm/s2", dt=0.02, layout="values", name="elcentro-s00e")
 
 

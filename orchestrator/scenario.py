@@ -21,6 +21,17 @@ from .system import (STRATEGY_CONFIGURATION, bindings, signals,
                      system_for)
 
 STRATEGIES = STRATEGY_CONFIGURATION
+#: strategy -> its name in engineering terms (figures, reports)
+STRATEGY_LABELS = {"none": "uncontrolled", "tmd": "passive TMD", "amd": "active MRSMC + UKF",
+                   "amd-oracle": "active MRSMC, true states"}
+
+
+def strategy_label(strategy: str, controller: str = "mrsmc") -> str:
+    """With a controller other than the MRSMC, the active strategy is named after it."""
+    if controller != "mrsmc" and STRATEGIES.get(strategy) == "amd":
+        return f"active {controller.upper() if controller == 'lqg' else controller}"
+    return STRATEGY_LABELS.get(strategy, strategy)
+
 #: Table 3 of the paper: story -> (peak AMD/TMD, peak AMD/none, L2 AMD/TMD, L2 AMD/none);
 #: story 1's fourth value is not legible in the print (the row has three numbers)
 PAPER_TABLE3 = {1: (0.7805, 0.6878, 0.7507, None), 2: (0.6167, 0.5013, 0.5371, 0.4436),
@@ -65,6 +76,30 @@ class Scenario:
     @property
     def n_steps(self) -> int:
         return int(round(self.duration / self.step))
+
+
+def ground_motion_notes(scenario: Scenario) -> list[str]:
+    """What happens to the record on its way to the FMUs: resampling and zero padding."""
+    rec, step = scenario.record, scenario.step
+    notes = []
+    ratio = rec.dt / step
+    if abs(ratio - 1) < 1e-9:
+        notes.append(f"record sampled at {rec.dt:g} s = the step: used as is")
+    elif abs(ratio - round(ratio)) < 1e-6 and ratio > 1:
+        notes.append(f"resampled from the record's {rec.dt:g} s to the {step:g} s step by linear "
+                     "interpolation (every original sample kept, so is the peak)")
+    else:
+        notes.append(f"resampled from the record's {rec.dt:g} s to the {step:g} s step by linear "
+                     "interpolation (the step does not divide the record's interval: original "
+                     "samples, the peak among them, may fall between grid points)")
+    if scenario.duration > rec.duration + 1e-9:
+        notes.append(f"the record ends at {rec.duration:.2f} s: the last "
+                     f"{scenario.duration - rec.duration:.2f} s of the {scenario.duration:g} s run "
+                     "are zero padding (ground at rest, free vibration)")
+    elif scenario.duration < rec.duration - 1e-9:
+        notes.append(f"the run stops at {scenario.duration:g} s, before the record's end at "
+                     f"{rec.duration:.2f} s")
+    return notes
 
 
 def parse_sets(items: list[str] | None, default_instance: str = "plant") -> dict[str, dict[str, str]]:
@@ -328,6 +363,7 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path,
                      "force_limit_N": scenario.force_limit or None,
                      "stroke_limit_m": scenario.stroke_limit or None,
                      "observer": scenario.observer, "noise_rms_m_s2": scenario.noise_rms,
+                     "ground_motion_notes": ground_motion_notes(scenario),
                      "one_step_delay": "U computed at step k acts on the plant over step k+1"},
         "modal": {k: summary[k] for k in ("omega_rad_s", "frequency_hz", "amd")},
         "building_weight_N": summary["weight_N"],
@@ -342,6 +378,9 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path,
         if allow and progress:
             print(f"gains {scenario.gains!r}: {metrics['gains']['refusal']}\n"
                   "running with allow_unstable to show the divergence", file=sys.stderr)
+    if progress:
+        print("running the FMUs (on first use on this machine their numba kernels are compiled "
+              "and cached, which takes up to a minute)", file=sys.stderr)
     for strategy in strategies:
         try:
             res = run_strategy(fmus, scenario, strategy, a_g, summary["parameters"], progress,
@@ -369,7 +408,8 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path,
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
     if figures and results:
         from .figures import control_figures
-        metrics["figures"] = [p.name for p in control_figures(results, out_dir)]
+        metrics["figures"] = [p.name for p in control_figures(results, out_dir, a_g, scenario.step,
+                                                                wiring.label)]
         (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
     write_report(metrics, out_dir)
     return metrics
@@ -379,62 +419,10 @@ def _pct(v):
     return "-" if v is None else f"{100 * v:.2f} %"
 
 
-def table3_lines(metrics: dict, key: str = "table3") -> list[str]:
-    rows = metrics.get(key)
-    if not rows:
-        return []
-    lines = ["| story | peak AMD/TMD | (paper) | peak AMD/none | (paper) | L2 AMD/TMD | (paper) "
-             "| L2 AMD/none | (paper) |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for r in rows:
-        p = r["paper"]
-        lines.append(f"| {r['story']} | {_pct(r['peak_amd_over_tmd'])} | {_pct(p['peak_amd_over_tmd'])} "
-                     f"| {_pct(r['peak_amd_over_none'])} | {_pct(p['peak_amd_over_none'])} "
-                     f"| {_pct(r['l2_amd_over_tmd'])} | {_pct(p['l2_amd_over_tmd'])} "
-                     f"| {_pct(r['l2_amd_over_none'])} | {_pct(p['l2_amd_over_none'])} |")
-    return lines
-
-
 def write_report(metrics: dict, out_dir: Path) -> Path:
-    sc = metrics["scenario"]
-    lines = [f"# amd-cosim run: {sc['record']} at {sc['pga_m_s2']:g} m/s2", "",
-             f"- record: {sc['record_source']} (dt {sc['record_dt_s']:g} s, peak "
-             f"{sc['record_pga_m_s2']:.4g} m/s2), scaled to {sc['pga_m_s2']:g} m/s2",
-             f"- {sc['duration_s']:g} s at {1 / sc['step_s']:g} Hz; controller "
-             f"`{sc.get('controller', 'mrsmc')}`, gains `{sc['gains']}` "
-             f"{sc['gain_values']}; observer `{sc['observer']}`; sensor noise "
-             f"{sc['noise_rms_m_s2']:g} m/s2 RMS",
-             f"- {sc['one_step_delay']}", ""]
-    if "gains" in metrics and not metrics["gains"]["stable"]:
-        lines += ["## Why these gains fail", "", metrics["gains"]["refusal"], ""]
-    weight = metrics["building_weight_N"]
-    tmd_stroke = metrics["runs"].get("tmd", {}).get("peak_stroke_m")
-    lines += ["## Runs", "", "| strategy | peak drift 1, 2, 3 (mm) | L2 drift 1, 2, 3 (m) | peak stroke "
-              "| peak force | diverged | wall (s) | real-time factor |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for name, r in metrics["runs"].items():
-        if "failed" in r:
-            lines.append(f"| {name} | failed after {r['steps']} steps | | | | | | |")
-            continue
-        stroke = r.get("peak_stroke_m")
-        st = "-" if stroke is None else f"{1e3 * stroke:.1f} mm" + (
-            f" ({stroke / tmd_stroke:.2f} x TMD)" if tmd_stroke else "")
-        force = r.get("peak_force_N")
-        fo = "-" if force is None else f"{force / 1e3:.1f} kN ({100 * force / weight:.2f} % of weight)"
-        div = "-" if "diverged" not in r else (f"at {r['diverged_at_s']:.3f} s" if r["diverged"] else "no")
-        lines.append(f"| {name} | " + ", ".join(f"{1e3 * v:.2f}" for v in r["peak_drift_m"])
-                     + " | " + ", ".join(f"{v:.4g}" for v in r["l2_drift_m"])
-                     + f" | {st} | {fo} | {div} | {r['wall_s']:.2f} | "
-                     f"{r['timing']['real_time_factor']:.1f} |")
-    for key, title in (("table3", f"Table 3 (amd: {sc.get('controller', 'mrsmc')}) beside the paper"),
-                       ("table3_oracle", "Table 3 with the true states (amd-oracle)")):
-        t = table3_lines(metrics, key)
-        if t:
-            lines += ["", f"## {title}", ""] + t
-    if metrics.get("figures"):
-        lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in metrics["figures"]]
-    path = out_dir / "report.md"
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    """``report.md`` and the self-contained ``report.html`` (orchestrator/report.py)."""
+    from .report import write_reports
+    return write_reports(metrics, out_dir)[0]
 
 
 def print_summary(metrics: dict, file=sys.stdout) -> None:

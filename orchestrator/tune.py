@@ -103,7 +103,7 @@ def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: 
         m = run_scenario(sc, ["none", "tmd", "amd", "amd-oracle"], out_dir / "confirm",
                          progress=progress, **kw)
         report["confirmation"] = {"table3": m.get("table3"), "table3_oracle": m.get("table3_oracle"),
-                                  "amd": m["runs"]["amd"], "folder": str(out_dir / "confirm")}
+                                  "amd": m["runs"]["amd"], "folder": "confirm"}
         (out_dir / "tune.json").write_text(json.dumps(report, indent=2))
     return report
 

@@ -1,5 +1,4 @@
 """Shared fixtures: the shared data folder and FMUs built once per session."""
-import os
 from pathlib import Path
 
 import pytest
@@ -8,9 +7,9 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def data_dir() -> Path:
-    """AMD_COSIM_DATA, else ../shared/data beside the repository."""
-    env = os.environ.get("AMD_COSIM_DATA")
-    return Path(env) if env else REPO.parent / "shared" / "data"
+    """Where the package finds it: AMD_COSIM_DATA, else shared/data above the repository."""
+    from amd_cosim.records import shared_data_dir
+    return shared_data_dir()
 
 
 @pytest.fixture(scope="session")

@@ -114,19 +114,16 @@ def test_cli_limits_reach_the_controller(tmp_path, fmu_dir):
 @pytest.mark.parametrize("option, value", [("--force-limit", "-1"), ("--stroke-limit", "nan"),
                                            ("--force-limit", "-inf")])
 def test_cli_refuses_bad_limits(tmp_path, fmu_dir, option, value):
-    """Today the controller FMU refuses the value at initialisation: exit 2, its name and the
-    reason, no traceback, and no amd result."""
+    """Refused by the argument checks before any FMU runs: exit 2, the option, its value and
+    the reason, no traceback, and no amd result."""
     out = tmp_path / "r"
     p = run_cli("run", "--duration", "1", "--strategies", "amd", f"{option}={value}", "--out", str(out),
                 "--fmus", str(fmu_dir), "--quiet", "--no-figures")
-    name = option[2:].replace("-", "_")
     assert p.returncode == 2 and "Traceback" not in p.stderr
-    assert f"{name} = {float(value)!r}: must be > 0" in p.stderr
+    assert f"{option} {float(value)!r}: " in p.stderr and ">= 0 (0: unlimited)" in p.stderr
     assert not (out / "amd.h5").exists()
 
 
-@pytest.mark.xfail(reason="run checks --force-limit/--stroke-limit only in the controller FMU, "
-                          "after none and tmd have run (issue 13: argument checks)", strict=False)
 def test_cli_refuses_bad_limits_before_any_work(tmp_path, fmu_dir):
     """The project's rule: a one-line error naming the option, before any work is done."""
     out = tmp_path / "r"

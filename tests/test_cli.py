@@ -53,10 +53,10 @@ def test_run_short(tmp_path, fmu_dir):
 def test_run_errors_are_one_line_messages(tmp_path, fmu_dir):
     p = run("run", "--duration", "1", "--out", str(tmp_path / "r"), "--fmus", str(fmu_dir),
             "--set", "k_9=1")
-    assert p.returncode == 2 and "no variable named 'k_9'" in p.stderr and "Traceback" not in p.stderr
+    assert p.returncode == 2 and "no parameter 'k_9'" in p.stderr and "Traceback" not in p.stderr
     p = run("run", "--duration", "1", "--out", str(tmp_path / "r"), "--fmus", str(fmu_dir),
             "--set", "m_1=-3")
-    assert p.returncode == 2 and "m_1 = -3.0" in p.stderr and "Traceback" not in p.stderr
+    assert p.returncode == 2 and "m_1 = -3.0" in p.stderr and "--set m_1=-3" in p.stderr and "Traceback" not in p.stderr
     p = run("run", "--record", str(tmp_path / "nope.txt"))
     assert p.returncode == 2 and "nope.txt" in p.stderr
     p = run("run", "--strategies", "lqr", "--duration", "1", "--fmus", str(fmu_dir),

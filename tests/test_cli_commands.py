@@ -3,6 +3,7 @@
 export-ssp and crosscheck: test_ssp_export.py; run, info, export-record: test_cli.py."""
 import json
 import math
+import re
 import signal
 import subprocess
 import sys
@@ -27,7 +28,8 @@ def run(*args, cwd=None, timeout=1800):
 def one_line_error(p, message):
     assert p.returncode == 2, p.stdout + p.stderr
     assert "Traceback" not in p.stderr
-    errors = [line for line in p.stderr.splitlines() if line.startswith("amd-cosim: error: ")]
+    errors = [line for line in p.stderr.splitlines()
+              if re.match(r"amd-cosim( [\w-]+)?: error: ", line)]
     assert len(errors) == 1 and message in errors[0], p.stderr
 
 
@@ -96,14 +98,15 @@ def test_bench_reports_consistent_timings(tmp_path, fmu_dir):
 
 def test_bench_refuses_an_unknown_record(fmu_dir):
     one_line_error(run("bench", "--duration", "1", "--fmus", str(fmu_dir), "--record", "nope.at2"),
-                   "--record 'nope.at2': neither a known name")
+                   "--record nope.at2: neither a known record")
 
 
 @pytest.mark.parametrize("args, message", [
-    (("--set", "k_1"), "--set 'k_1': expected NAME=VALUE"),
-    (("--set", "plantx.k_1=3"), "--set: no instance 'plantx' (plant, estimator, controller)"),
-    (("--gains", "fancy"), "--gains 'fancy': expected paper, default or a tune.json file"),
-    (("--gains", "{tmp}/missing.json"), "missing.json: not a tune.json with best.gains"),
+    (("--set", "k_1"), "--set k_1: expected NAME=VALUE"),
+    (("--set", "plantx.k_1=3"),
+     "--set plantx.k_1=3: no instance 'plantx'; allowed: plant, estimator, controller"),
+    (("--gains", "fancy"), "--gains fancy: allowed: paper, default or a tune.json file"),
+    (("--gains", "{tmp}/missing.json"), "missing.json: no such file"),
     (("--gains", "{tmp}/empty.json"), "empty.json: not a tune.json with best.gains"),
     (("--gains", "{tmp}/garbled.json"), "garbled.json: not a tune.json with best.gains"),
     (("--record", "{data}", "--record-units", "cm/s2", "--record-layout", "values"),

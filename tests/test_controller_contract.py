@@ -134,7 +134,7 @@ def test_missing_inputs_and_unit_mismatches_are_one_error_before_the_first_step(
     assert "The system offers: measured_acceleration_1 (m/s2)" in err and "est_k_3 (N/m)" in err
     assert "health (Integer)" in err
     assert not out.exists()                              # nothing ran, nothing was written
-    for args, text in ((["--controller", "pid"], "--controller 'pid': expected mrsmc, lqg"),
+    for args, text in ((["--controller", "pid"], "--controller pid: expected mrsmc, lqg"),
                        (["--controller", str(tmp_path / "no.fmu")], "no such file"),
                        (["--controller", "lqg", "--strategies", "amd-oracle"],
                         "not defined for --controller lqg"),

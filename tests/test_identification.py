@@ -111,12 +111,12 @@ def test_identify_command_writes_table2_json_npz_and_figures(tmp_path, fmu_dir, 
 
 
 @pytest.mark.parametrize("args, message", [
-    (("--observers", "kalman"), "--observers: unknown observer 'kalman'"),
-    (("--observers", ","), "--observers: name at least one"),
-    (("--configuration", "rigid"), "--configuration 'rigid'"),
+    (("--observers", "kalman"), "--observers kalman: unknown observer 'kalman'"),
+    (("--observers", ","), "--observers ,: give at least one observer"),
+    (("--configuration", "rigid"), "--configuration: invalid choice: 'rigid'"),
     (("--noise", "0"), "--noise 0.0"),
-    (("--set", "controller.C_c=3"), "--set: no instance 'controller'"),
-    (("--known", "delta"), "known: 'delta'"),
+    (("--set", "controller.C_c=3"), "--set controller.C_c=3: no instance 'controller'"),
+    (("--known", "delta"), "--known delta: 'delta' is not one of"),
 ])
 def test_identify_refuses_bad_options(tmp_path, fmu_dir, args, message):
     p = run("identify", "--duration", "1", *args, "--out", str(tmp_path / "id"),

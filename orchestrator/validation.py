@@ -1,0 +1,547 @@
+"""Every command-line argument checked before any FMU is built or any folder is made.
+
+One check per option (argparse ``dest``), registered with :func:`check`; the
+CLI calls :func:`check_arguments` first, so a bad value ends in one line
+
+    amd-cosim run: error: --pga -1.0: the target peak ground acceleration must be > 0 m/s2
+
+and exit status 2, with nothing written. A new option plugs in by
+registering its check::
+
+    @check("scale")
+    def _scale(value, args, ctx):
+        positive("--scale", value, "a positive factor")
+
+``ctx`` (:class:`Context`) carries what several checks share: the loaded
+record, the parsed ``--set`` values and the strategies.
+
+``--set`` values are checked against the FMUs' own ports and their own
+parameter validation: a child interpreter imports each FMU's slave class from
+the sources (the code the FMU carries), sets the run's start values and the
+``--set`` values, and runs its initialisation. No FMU is built for this and
+the host process never imports an FMU's modules (the child keeps them apart).
+"""
+from __future__ import annotations
+
+import argparse
+import difflib
+import importlib.util
+import json
+import math
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+
+class UsageError(ValueError):
+    """A bad command-line value: one line naming the option, the value and what is allowed."""
+
+    def __init__(self, option: str, value, allowed: str):
+        self.option, self.value, self.allowed = option, value, allowed
+        shown = value if isinstance(value, str) and value and " " not in value else repr(value)
+        super().__init__(f"{option} {shown}: {allowed}")
+
+
+@dataclass
+class Context:
+    command: str
+    record: object = None                       # records.GroundMotion, once loaded
+    sets: dict = field(default_factory=dict)    # {instance: {name: value}}
+    set_items: dict = field(default_factory=dict)  # (instance, name) -> the --set text given
+    strategies: list = field(default_factory=list)
+    warnings: list = field(default_factory=list)
+
+
+#: dest -> check(value, args, ctx); run in registration order
+CHECKS: dict[str, callable] = {}
+
+
+def check(dest: str):
+    def register(fn):
+        CHECKS[dest] = fn
+        return fn
+    return register
+
+
+def check_arguments(args: argparse.Namespace) -> Context:
+    """Run every registered check whose option the command has; raise UsageError."""
+    ctx = Context(getattr(args, "command", ""))
+    for dest, fn in CHECKS.items():
+        if hasattr(args, dest):
+            fn(getattr(args, dest), args, ctx)
+    return ctx
+
+
+# -- helpers ------------------------------------------------------------------
+def finite(option: str, value, allowed: str, low: float | None = None, strict: bool = True,
+           high: float | None = None) -> None:
+    if value is None:
+        return
+    ok = isinstance(value, (int, float)) and math.isfinite(value)
+    if ok and low is not None:
+        ok = value > low if strict else value >= low
+    if ok and high is not None:
+        ok = value <= high
+    if not ok:
+        raise UsageError(option, value, allowed)
+
+
+def comma_list(option: str, text: str, allowed, what: str) -> list[str]:
+    items = [s.strip() for s in str(text).split(",") if s.strip()]
+    if not items:
+        raise UsageError(option, text, f"give at least one {what}: {', '.join(allowed)}")
+    for s in items:
+        if s not in allowed:
+            raise UsageError(option, text, f"unknown {what} {s!r}; allowed: {', '.join(allowed)}")
+    dup = sorted({s for s in items if items.count(s) > 1})
+    if dup:
+        raise UsageError(option, text, f"{what} {dup[0]!r} is listed twice")
+    return items
+
+
+def writable_location(option: str, path: Path, kind: str) -> None:
+    """``path`` can become a folder (kind 'folder') or a file (kind 'file'), without making it."""
+    path = Path(path)
+    if path.exists():
+        if kind == "folder" and not path.is_dir():
+            raise UsageError(option, str(path), "exists and is a file, not a folder")
+        if kind == "file" and path.is_dir():
+            raise UsageError(option, str(path), "is a folder; give a file name")
+    parent = path if kind == "folder" and path.exists() else path.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise UsageError(option, str(path), f"cannot be made: {parent} is a file, not a folder")
+    try:        # the real test (root passes every permission check): make and remove a folder
+        with tempfile.TemporaryDirectory(dir=parent, prefix=".amd-cosim-probe-"):
+            pass
+    except OSError as exc:
+        raise UsageError(option, str(path), f"cannot be written in {parent}: {exc.strerror}") from None
+
+
+# -- the checks, in the order they run ----------------------------------------------
+@check("record_units")
+def _record_units(value, args, ctx):
+    from .records import UNITS
+    if value is not None and str(value).strip().lower().replace(" ", "") not in UNITS:
+        raise UsageError("--record-units", value, "allowed: g, m/s2, cm/s2")
+
+
+@check("record_dt")
+def _record_dt(value, args, ctx):
+    finite("--record-dt", value, "the record's sample interval must be a number of seconds > 0", 0)
+
+
+@check("pga")
+def _pga(value, args, ctx):
+    finite("--pga", value, "the target peak ground acceleration must be > 0 m/s2", 0)
+
+
+@check("duration")
+def _duration(value, args, ctx):
+    finite("--duration", value, "the run length must be a number of seconds > 0", 0)
+
+
+@check("step")
+def _step(value, args, ctx):
+    finite("--step", value, "the communication step must be a number of seconds > 0", 0)
+    duration = getattr(args, "duration", None)
+    if duration is not None and value > duration:
+        raise UsageError("--step", value, f"longer than --duration {duration:g} s")
+
+
+@check("record")
+def _record(value, args, ctx):
+    from .records import NAMED_RECORDS, RecordError, load_record
+    if value not in NAMED_RECORDS and not Path(value).is_file():
+        raise UsageError("--record", value, f"neither a known record ({', '.join(NAMED_RECORDS)}) "
+                                            "nor an existing file")
+    try:
+        ctx.record = load_record(value, dt=getattr(args, "record_dt", None),
+                                 units=getattr(args, "record_units", None),
+                                 layout=getattr(args, "record_layout", "auto"))
+    except RecordError as exc:
+        raise UsageError("--record", value, str(exc)) from None
+
+
+@check("strategies")
+def _strategies(value, args, ctx):
+    from .scenario import STRATEGIES
+    ctx.strategies = comma_list("--strategies", value, list(STRATEGIES), "strategy")
+
+
+@check("observers")
+def _observers(value, args, ctx):
+    from amdcosim_physics import OBSERVERS
+    comma_list("--observers", value, list(OBSERVERS), "observer")
+
+
+@check("masters")
+def _masters(value, args, ctx):
+    if value is None:
+        return
+    from .crosscheck import WORKERS
+    comma_list("--masters", value, list(WORKERS), "master")
+
+
+@check("controller")
+def _controller(value, args, ctx):
+    from .controllers import lookup
+    from .fmi_host import SystemStructureError
+    try:
+        spec, _ = lookup(value)
+    except SystemStructureError as exc:
+        raise UsageError("--controller", value, str(exc).split(": ", 1)[-1]) from None
+    if "amd-oracle" in ctx.strategies and (spec is None or not spec.oracle):
+        raise UsageError("--strategies", args.strategies,
+                         f"amd-oracle is not defined for --controller {value} (the true states "
+                         "feed the MRSMC only)")
+
+
+@check("gains")
+def _gains(value, args, ctx):
+    from amdcosim_physics import GAIN_SETS
+    controller = getattr(args, "controller", "mrsmc")
+    if controller != "mrsmc":
+        from .controllers import lookup, load_gains
+        from .fmi_host import SystemStructureError
+        spec, _ = lookup(controller)
+        if spec is None:
+            if value != "default":
+                raise UsageError("--gains", value, "a controller .fmu takes its parameters with "
+                                                   "--set controller.NAME=VALUE")
+            return
+        if value in spec.gain_sets:
+            return
+        if str(value).endswith(".json") and Path(value).is_file():
+            try:
+                load_gains(Path(value), spec)
+            except SystemStructureError as exc:
+                raise UsageError("--gains", value, str(exc).split(": ", 1)[-1]) from None
+            return
+        raise UsageError("--gains", value, f"controller {spec.name} has "
+                                           f"{', '.join(spec.gain_sets)} or a tune.json file")
+    if value in GAIN_SETS:
+        return
+    if str(value).endswith(".json"):
+        if not Path(value).is_file():
+            raise UsageError("--gains", value, "no such file (a tune.json written by amd-cosim tune)")
+        from .tune import load_tuned_gains
+        try:
+            load_tuned_gains(Path(value))
+        except ValueError as exc:
+            raise UsageError("--gains", value, str(exc).split(": ", 1)[-1]) from None
+        return
+    raise UsageError("--gains", value, f"allowed: {', '.join(GAIN_SETS)} or a tune.json file")
+
+
+@check("noise")
+def _noise(value, args, ctx):
+    finite("--noise", value, "the sensor-noise RMS must be a number of m/s2 >= 0", 0, strict=False)
+
+
+#: tune searches under the limits, so it needs them finite and > 0
+TUNE_LIMITS = "tune searches under limits: --force-limit and --stroke-limit must be positive"
+
+
+@check("force_limit")
+def _force_limit(value, args, ctx):
+    if args.command == "tune":
+        finite("--force-limit", value, TUNE_LIMITS + " (N)", 0)
+    finite("--force-limit", value, "the actuator force limit must be a number of N >= 0 "
+                                   "(0: unlimited)", 0, strict=False)
+
+
+@check("stroke_limit")
+def _stroke_limit(value, args, ctx):
+    if args.command == "tune":
+        finite("--stroke-limit", value, TUNE_LIMITS + " (m)", 0)
+    finite("--stroke-limit", value, "the damper stroke limit must be a number of m >= 0 "
+                                    "(0: unlimited)", 0, strict=False)
+
+
+@check("tune_duration")
+def _tune_duration(value, args, ctx):
+    finite("--tune-duration", value, "the search's run length must be a number of seconds > 0", 0)
+    if value > args.duration:
+        raise UsageError("--tune-duration", value,
+                         f"longer than --duration {args.duration:g} s (the confirmation run)")
+
+
+@check("max_evaluations")
+def _max_evaluations(value, args, ctx):
+    if value < 1:
+        raise UsageError("--max-evaluations", value, "at least 1 run")
+
+
+@check("known")
+def _known(value, args, ctx):
+    if value is None:
+        return
+    from amdcosim_physics import ParameterError, parse_known
+    try:
+        parse_known(value)
+    except ParameterError as exc:
+        raise UsageError("--known", value, str(exc).split(": ", 1)[-1]) from None
+
+
+@check("fmus")
+def _fmus(value, args, ctx):
+    writable_location("--fmus", Path(value), "folder")
+
+
+@check("out")
+def _out(value, args, ctx):
+    if value is None:
+        return
+    kind = "folder" if args.command in RESULT_COMMANDS + ("build",) else "file"
+    writable_location("--out", Path(value), kind)
+
+
+@check("json")
+def _json(value, args, ctx):
+    if value is not None:
+        writable_location("--json", Path(value), "file")
+
+
+@check("set")
+def _set(value, args, ctx):
+    instances = SET_INSTANCES.get(args.command, ("plant",))
+    for item in value or []:
+        if "=" not in item:
+            raise UsageError("--set", item, "expected NAME=VALUE or INSTANCE.NAME=VALUE")
+        key, val = (s.strip() for s in item.split("=", 1))
+        inst, name = key.split(".", 1) if "." in key else ("plant", key)
+        if inst not in instances:
+            raise UsageError("--set", item, f"no instance {inst!r}; allowed: {', '.join(instances)}")
+        if not name or not val:
+            raise UsageError("--set", item, "expected NAME=VALUE with a name and a value")
+        if name in SCENARIO_OWNED.get(inst, {}):
+            raise UsageError("--set", item, f"{inst}.{name} is set by {SCENARIO_OWNED[inst][name]}")
+        ctx.sets.setdefault(inst, {})[name] = val
+        ctx.set_items[(inst, name)] = item
+    if ctx.strategies:
+        from .system import system_for
+        used = {inst for s in ctx.strategies for inst, _ in system_for(s).instances}
+        for inst in ctx.sets:
+            if inst not in used:
+                raise UsageError("--set", ctx.set_items[(inst, next(iter(ctx.sets[inst])))],
+                                 f"no strategy of --strategies {args.strategies} has the {inst} "
+                                 "(it runs in amd and amd-oracle)")
+    if ctx.sets:
+        check_set_values(args, ctx)
+    check_step_stability(args, ctx)
+
+
+#: commands whose --out is a results folder (written through outdir.result_folder)
+RESULT_COMMANDS = ("run", "identify", "tune", "crosscheck")
+#: instances each command accepts in --set
+SET_INSTANCES = {"run": ("plant", "estimator", "controller"),
+                 "tune": ("plant", "estimator", "controller"),
+                 "identify": ("plant", "estimator"), "info": ("plant",)}
+#: parameters the command line sets itself (a --set of them would be overridden)
+SCENARIO_OWNED = {"plant": {"configuration": "--strategies"},
+                  "estimator": {"configuration": "--strategies", "observer": "--observer"},
+                  "controller": {"allow_unstable": "--gains (paper runs with allow_unstable)"}}
+
+
+# -- the step against the structure's highest frequency --------------------------------
+def check_step_stability(args, ctx) -> None:
+    """Refuse a step beyond RK4's stability limit (amdcosim_physics.stability); warn when it
+    resolves the shortest natural period with fewer than 20 steps."""
+    step = getattr(args, "step", None)
+    if step is None:
+        return
+    from amdcosim_physics import (PAPER_MU, ParameterError, PlantModel, StructureParameters,
+                                  paper_structure)
+    from amdcosim_physics.stability import rk4_stable_step
+    from .system import STRATEGY_CONFIGURATION
+    plant = ctx.sets.get("plant", {})
+    try:
+        base = paper_structure()
+        fields = {n: list(getattr(base, n)) for n in ("m", "k", "c", "Dy", "n", "alpha", "A",
+                                                      "beta", "gamma")}
+        for key, v in plant.items():
+            n, _, i = key.rpartition("_")
+            if n in fields and i in ("1", "2", "3"):
+                fields[n][int(i) - 1] = float(v)
+        manual = {k: float(plant.get(f"{k}_manual", 0.0)) for k in ("k_a", "c_a")}
+        model = PlantModel.build(StructureParameters(**fields),
+                                 mu=float(plant.get("mu", PAPER_MU)), configuration="tmd",
+                                 damper_design=plant.get("damper_design", "eq4"), **manual)
+    except (ParameterError, ValueError, TypeError):
+        return          # reported by the --set check
+    h_max, omega = rk4_stable_step(model)
+    # every model that runs integrates with RK4 at step / its substeps: the fewest count
+    running = {"plant"} | ({"estimator", "controller"} if any(
+        STRATEGY_CONFIGURATION.get(s) == "amd" for s in ctx.strategies) else set())
+    running |= {"estimator"} if args.command == "identify" else set()
+    substeps = min(int(float(ctx.sets.get(i, {}).get("substeps", 1))) for i in sorted(running))
+    period = 2 * math.pi / omega
+    if step / substeps > h_max:
+        raise UsageError("--step", step,
+                         f"too large for the structure: its highest mode ({omega:.1f} rad/s, "
+                         f"period {period:.3f} s, damper mode included) makes RK4 unstable above "
+                         f"{h_max:.3g} s per integration step; use --step {h_max * substeps:.3g} "
+                         "or less (or more substeps in each of " + ", ".join(sorted(running)) + ")")
+    if step > period / 20:
+        ctx.warnings.append(f"--step {step:g}: the shortest natural period ({period:.3f} s) gets "
+                            f"{period / step:.1f} communication steps (RK4 is stable up to "
+                            f"{h_max * substeps:.3g} s here, but the results are accurate only "
+                            "with 20 or more steps per period)")
+
+
+# -- --set values against the FMUs' own ports and validation ---------------------------
+def check_set_values(args, ctx) -> None:
+    from .scenario import STRATEGIES, Scenario, start_values
+    strategies = ctx.strategies or {"identify": [getattr(args, "configuration", "tmd")],
+                                    "tune": ["amd"]}.get(args.command, ["tmd"])
+    strategies = [s if s in STRATEGIES else "tmd" for s in strategies]
+    kw = {}
+    for k in ("observer",):
+        if getattr(args, k, None):
+            kw[k] = getattr(args, k)
+    if getattr(args, "noise", None) is not None:
+        kw["noise_rms"] = args.noise
+    base = Scenario(record=ctx.record, **kw)
+    request = {}
+    for inst, values in ctx.sets.items():
+        if inst == "controller" and getattr(args, "controller", "mrsmc") != "mrsmc":
+            continue        # another controller's parameters: checked by the run's contract
+                            # before the first step
+        strategy = next((s for s in strategies if _has(s, inst)), strategies[0])
+        sv = start_values(base, strategy, allow_unstable=True).get(inst, {})
+        request[inst] = {"base": {k: _jsonable(v) for k, v in sv.items()}, "sets": values}
+    if not request:
+        return
+    proc = subprocess.run([sys.executable, "-m", "amd_cosim.validation", "--check-sets"],
+                          input=json.dumps(request), capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"checking --set failed in the child interpreter:\n{proc.stderr[-3000:]}")
+    problems = json.loads(proc.stdout.strip().splitlines()[-1])
+    if problems:
+        inst, name, allowed = problems[0]
+        raise UsageError("--set", ctx.set_items[(inst, name)], allowed)
+
+
+def _has(strategy: str, inst: str) -> bool:
+    from .system import system_for
+    return inst in {i for i, _ in system_for(strategy).instances}
+
+
+def _jsonable(v):
+    return v if isinstance(v, (bool, int, float, str)) else str(v)
+
+
+#: instance -> FMU source name (build.FMUS)
+INSTANCE_FMU = {"plant": "plant", "estimator": "estimator", "controller": "controller"}
+
+
+def _load_slave_class(name: str):
+    """The FMU's slave class, imported from its sources under the FMU's private module names
+    (only ever in the child interpreter)."""
+    from amd_cosim import build, records
+    import amdcosim_physics
+    src = build.FMUS[name]
+    root = build.fmu_sources_root()
+    sys.modules[src.physics_package] = amdcosim_physics
+
+    def load(modname, path):
+        spec = importlib.util.spec_from_file_location(modname, path)
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[modname] = mod
+        spec.loader.exec_module(mod)
+        return mod
+    fmi = load(src.fmi_module, root / "common" / "amd_fmi.py")
+    if src.records:
+        sys.modules[f"{src.module}_records"] = records
+    mod = load(src.module, root / src.folder / f"{src.module}.py")
+    return next(v for v in vars(mod).values() if isinstance(v, type)
+                and issubclass(v, fmi.AmdSlave) and v is not fmi.AmdSlave), fmi
+
+
+def _parse(var, text: str):
+    from pythonfmu.variables import Boolean, Integer, Real
+    if isinstance(var, Real):
+        v = float(text)
+        if not math.isfinite(v):
+            raise ValueError("not a finite number")
+        return v
+    if isinstance(var, Integer):
+        f = float(text)
+        if f != int(f):
+            raise ValueError("not a whole number")
+        return int(f)
+    if isinstance(var, Boolean):
+        t = str(text).strip().lower()
+        if t not in ("1", "0", "true", "false", "yes", "no"):
+            raise ValueError("expected true or false")
+        return t in ("1", "true", "yes")
+    return str(text)
+
+
+def _type_name(var) -> str:
+    return type(var).__name__.lower().replace("real", "number").replace("integer", "whole number")
+
+
+def _child_check_sets(request: dict) -> list:
+    """[(instance, name, reason)] for the --set values the FMUs would refuse."""
+    from pythonfmu.enums import Fmi2Causality
+    problems = []
+    for inst, req in request.items():
+        cls, _ = _load_slave_class(INSTANCE_FMU[inst])
+        with tempfile.TemporaryDirectory() as res:
+            slave = cls(instance_name=inst, resources=res)
+        by_name = {v.name: v for v in slave.vars.values()}
+        for k, v in req["base"].items():
+            if k in by_name:
+                by_name[k].setter(_parse(by_name[k], v) if isinstance(v, str) else v)
+        for name, text in req["sets"].items():
+            var = by_name.get(name)
+            params = sorted(n for n, v in by_name.items() if v.causality == Fmi2Causality.parameter)
+            if var is None:
+                close = difflib.get_close_matches(name, params, n=3)
+                hint = f" (did you mean {', '.join(close)}?)" if close else ""
+                problems.append((inst, name, f"the {inst} FMU has no parameter {name!r}{hint}; "
+                                             f"its parameters: {', '.join(params)}"))
+                continue
+            if var.causality != Fmi2Causality.parameter:
+                problems.append((inst, name, f"{inst}.{name} is an {var.causality.name}, "
+                                             "not a parameter"))
+                continue
+            try:
+                var.setter(_parse(var, text))
+            except ValueError as exc:
+                problems.append((inst, name, f"{inst}.{name} takes a {_type_name(var)}: {exc}"))
+        if problems:
+            continue
+        try:
+            slave.initialize()
+        except Exception as exc:          # the FMU's own parameter validation
+            problems.append((inst, next(iter(req["sets"])) if len(req["sets"]) == 1
+                             else _culprit(cls, req), f"refused by the {inst} FMU: {exc}"))
+    return problems
+
+
+def _culprit(cls, req) -> str:
+    """With several --set values on one instance, the first that alone makes it fail."""
+    for name in req["sets"]:
+        with tempfile.TemporaryDirectory() as res:
+            slave = cls(instance_name="check", resources=res)
+        by_name = {v.name: v for v in slave.vars.values()}
+        for k, v in req["base"].items():
+            if k in by_name:
+                by_name[k].setter(_parse(by_name[k], v) if isinstance(v, str) else v)
+        by_name[name].setter(_parse(by_name[name], req["sets"][name]))
+        try:
+            slave.initialize()
+        except Exception:
+            return name
+    return next(iter(req["sets"]))
+
+
+if __name__ == "__main__":
+    if sys.argv[1:] == ["--check-sets"]:
+        print(json.dumps(_child_check_sets(json.loads(sys.stdin.read()))))

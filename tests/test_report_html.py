@@ -1,0 +1,161 @@
+"""report.html opened in real headless Chromium; report.md against the CSVs; results folders.
+
+One short run (3 s, none, tmd, amd) through the CLI serves the report tests.
+"""
+import json
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+EXE = str(Path(sys.executable).parent / "amd-cosim")
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+#: the flags that work on this machine (no sandbox as root, no background networking)
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+def cli(*args, cwd=None):
+    return subprocess.run([EXE, *args], capture_output=True, text=True, cwd=cwd, timeout=1800)
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory, fmu_dir):
+    work = tmp_path_factory.mktemp("report")
+    p = cli("run", "--duration", "3", "--quiet", "--csv", "--fmus", str(fmu_dir), "--out", "r",
+            cwd=work)
+    assert p.returncode == 0, p.stderr
+    return work / "r", p
+
+
+def screenshot(html: Path, png: Path, profile: Path) -> np.ndarray:
+    assert CHROMIUM, "chromium is not installed (.ci/run installs it with apt-get)"
+    p = subprocess.run([CHROMIUM, *CHROMIUM_FLAGS, f"--user-data-dir={profile}",
+                        f"--screenshot={png}", "--window-size=1300,6000", html.resolve().as_uri()],
+                       capture_output=True, text=True, timeout=120)
+    assert png.exists(), p.stderr[-2000:]
+    from matplotlib.image import imread
+    return imread(png)[:, :, :3]
+
+
+def test_report_html_renders_in_headless_chromium_with_its_figures_embedded(short_run, tmp_path):
+    folder, _ = short_run
+    page = (folder / "report.html").read_text()
+    assert "<img" in page and not re.search(r'src="(?!data:image/png;base64,)', page)
+    # alone in an empty folder: everything it shows must come from the file itself
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    shutil.copy2(folder / "report.html", alone / "report.html")
+    img = screenshot(alone / "report.html", tmp_path / "shot.png", tmp_path / "profile")
+    assert img.std() > 0.05, "blank screenshot"
+    ink = np.mean(np.all(img < 0.6, axis=2))
+    assert ink > 0.005, f"almost no text drawn ({ink:.4f})"
+    # the figures' lines: matplotlib's tab:red (active) and tab:blue (TMD) pixels
+    red = np.all(np.abs(img - np.array([0.839, 0.153, 0.157])) < 0.08, axis=2).sum()
+    blue = np.all(np.abs(img - np.array([0.122, 0.467, 0.706])) < 0.08, axis=2).sum()
+    assert red > 500 and blue > 500, (red, blue)
+
+
+def test_report_md_numbers_from_the_csvs_by_hand(short_run):
+    """Peak and RMS drift (mm, 2 decimals), L2 drift (m, 3), floor accelerations (m/s2, 2):
+    recomputed from the CSVs; gains as a table; every column defined."""
+    folder, p = short_run
+    md = (folder / "report.md").read_text()
+    labels = {"none": "uncontrolled", "tmd": "passive TMD", "amd": "active MRSMC + UKF"}
+    for s, label in labels.items():
+        with open(folder / f"{s}.csv") as f:
+            header = f.readline().strip().split(",")
+        d = np.loadtxt(folder / f"{s}.csv", delimiter=",", skiprows=1)
+        col = {n: d[:, header.index(n)] for n in header}
+        y = [col[f"plant.interstory_drift_{i}"] for i in (1, 2, 3)]
+        acc = [col[f"plant.abs_acceleration_{i}"] for i in (1, 2, 3)]
+        row = next(line for line in md.splitlines() if line.startswith(f"| {label} |"))
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        assert cells[1] == " / ".join(f"{1e3 * np.max(np.abs(v)):.2f}" for v in y)
+        assert cells[2] == " / ".join(f"{1e3 * np.sqrt(np.mean(v ** 2)):.2f}" for v in y)
+        assert cells[3] == " / ".join(f"{np.sqrt(np.sum(v ** 2)):.3f}" for v in y)
+        assert cells[4] == " / ".join(f"{np.max(np.abs(v)):.2f}" for v in acc)
+    assert "| C_c | 2 |" in md and "| b | -0.1 |" in md and "np.float64" not in md
+    assert "{'C_c'" not in md
+    for term in ("L2 drift", "peak drift", "RMS drift", "peak floor acceleration", "peak stroke",
+                 "peak force", "U (sign)", "Table 3 ratios", "energy balance residual",
+                 "real-time factor"):
+        assert f"- **{term}**:" in md, term
+    assert "fig13_floor_accelerations.png" in md
+    assert "resampled from the record's 0.01 s to the 0.001 s step" in md
+    assert "resampled from the record's 0.01 s" in p.stderr
+
+
+def test_zero_padding_is_stated_in_report_and_console(tmp_path, fmu_dir):
+    rec = tmp_path / "short.txt"
+    t = np.arange(0, 1.0 + 1e-9, 0.02)
+    rec.write_text("\n".join(f"{a:.6f}" for a in np.sin(2 * np.pi * 2 * t)) + "\n")
+    p = cli("run", "--record", str(rec), "--record-dt", "0.02", "--record-units", "m/s2",
+            "--duration", "1.5", "--strategies", "none", "--no-figures", "--quiet", "--csv",
+            "--fmus", str(fmu_dir), "--out", "r", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    note = "the record ends at 1.00 s: the last 0.50 s of the 1.5 s run are zero padding"
+    assert note in p.stderr and note in (tmp_path / "r" / "report.md").read_text()
+    assert note in (tmp_path / "r" / "report.html").read_text()
+    d = np.loadtxt(tmp_path / "r" / "none.csv", delimiter=",", skiprows=1)
+    assert d.shape[0] == 1501
+
+
+def test_a_second_run_never_mixes_with_the_first(tmp_path, fmu_dir):
+    base = ["run", "--duration", "0.3", "--no-figures", "--quiet", "--fmus", str(fmu_dir)]
+    assert cli(*base, "--strategies", "none,tmd", "--out", "r", cwd=tmp_path).returncode == 0
+    first = (tmp_path / "r" / "metrics.json").read_text()
+    p = cli(*base, "--strategies", "tmd", "--out", "r", cwd=tmp_path)
+    assert p.returncode == 0 and "r/ exists and is kept; this run writes r_2/" in p.stderr
+    assert (tmp_path / "r" / "metrics.json").read_text() == first
+    assert sorted(f.name for f in (tmp_path / "r_2").iterdir()) == [
+        "metrics.json", "report.html", "report.md", "tmd.h5"]
+    assert "results written to r_2/" in p.stdout
+    p = cli(*base, "--strategies", "tmd", "--out", "r", "--overwrite", cwd=tmp_path)
+    assert p.returncode == 0
+    assert not (tmp_path / "r" / "none.h5").exists(), "the old folder must be replaced whole"
+    assert list(json.loads((tmp_path / "r" / "metrics.json").read_text())["runs"]) == ["tmd"]
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["r", "r_2"]
+
+
+def test_an_interrupted_run_leaves_its_partial_results_in_a_failed_folder(tmp_path, fmu_dir):
+    """Ctrl-C during the second strategy: exit 130, none.h5 kept in r_failed/, no r/."""
+    proc = subprocess.Popen([EXE, "run", "--duration", "60", "--strategies", "none,tmd",
+                             "--no-figures", "--quiet", "--fmus", str(fmu_dir), "--out", "r"],
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 600
+    while not list(tmp_path.glob("r.in-progress-*/none.h5")) and time.time() < deadline:
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.2)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "partial results are in r_failed/" in err
+    assert not (tmp_path / "r").exists()
+    assert (tmp_path / "r_failed" / "none.h5").exists()
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["r_failed"]
+
+
+def test_result_folder_helper(tmp_path):
+    from amd_cosim.outdir import result_folder
+    with result_folder(tmp_path / "a") as (tmp, final):
+        assert final == tmp_path / "a" and not final.exists()
+        (tmp / "x").write_text("1")
+    assert (tmp_path / "a" / "x").read_text() == "1"
+    with pytest.raises(ZeroDivisionError):
+        with result_folder(tmp_path / "a") as (tmp, final):
+            assert final == tmp_path / "a_2"
+            (tmp / "y").write_text("2")
+            1 / 0
+    assert (tmp_path / "a_failed" / "y").read_text() == "2" and not (tmp_path / "a_2").exists()
+    with result_folder(tmp_path / "a", overwrite=True) as (tmp, final):
+        (tmp / "z").write_text("3")
+    assert sorted(f.name for f in (tmp_path / "a").iterdir()) == ["z"]
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["a", "a_failed"]
