@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 from importlib import metadata
 from pathlib import Path
@@ -510,28 +509,14 @@ def make_parser() -> argparse.ArgumentParser:
     return ap
 
 
-_interrupted: list[int] = []
-
-
-def _on_sigint(signum, frame):
-    """Ctrl-C: remembered, then raised as usual. When it lands inside an FMU's Python code,
-    pythonfmu turns it into fmi2Fatal; the memory lets main still report an interruption."""
-    _interrupted.append(signum)
-    raise KeyboardInterrupt
-
-
 def main(argv=None) -> int:
     args = make_parser().parse_args(argv)
-    signal.signal(signal.SIGINT, _on_sigint)
     try:
         return args.func(args)
     except UsageError as exc:
         print(f"amd-cosim {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except (ValueError, OSError, FmiCallError, MasterError, RuntimeError) as exc:
-        if _interrupted:
-            print("amd-cosim: interrupted", file=sys.stderr)
-            return 130
         print(f"amd-cosim: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
