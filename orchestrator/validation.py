@@ -296,7 +296,7 @@ def _fmus(value, args, ctx):
 def _out(value, args, ctx):
     if value is None:
         return
-    kind = "folder" if args.command in RESULT_COMMANDS + ("build",) else "file"
+    kind = "folder" if args.command in RESULT_COMMANDS + ("build", "benchmark") else "file"
     writable_location("--out", Path(value), kind)
 
 
@@ -339,6 +339,7 @@ def _set(value, args, ctx):
 RESULT_COMMANDS = ("run", "identify", "tune", "crosscheck")
 #: instances each command accepts in --set
 SET_INSTANCES = {"run": ("plant", "estimator", "controller"),
+                 "benchmark": ("plant", "estimator", "controller"),
                  "tune": ("plant", "estimator", "controller"),
                  "identify": ("plant", "estimator"), "info": ("plant",)}
 #: parameters the command line sets itself (a --set of them would be overridden)
