@@ -230,7 +230,7 @@ def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: 
                                              / max(amd["peak_applied_force_N"], 1e-300))
         else:                                      # too short to judge settling
             outcome.pop("settled", None)
-        report["confirmation"] = {"table3": t3, "amd": amd, "folder": str(out_dir / "confirm")}
+        report["confirmation"] = {"table3": t3, "amd": amd, "folder": "confirm"}
         reasons += [f"confirmation through the FMUs: {v}" for v in
                     violations(outcome, force_limit, stroke_limit, min_damping)]
     report["verdict"] = {"recommended": not reasons, "confirmed": bool(confirm and not reasons),

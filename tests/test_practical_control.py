@@ -204,7 +204,7 @@ def test_tune_refuses_a_bad_design_and_exits_non_zero(tmp_path):
     from amd_cosim.tune import load_tuned_gains
     (tmp_path / "tune.json").write_text("{}")            # a stale one must not survive
     code = main(["tune", "--duration", "3", "--gains", "default", "--max-evaluations", "1",
-                 "--no-confirm", "--quiet", "--out", str(tmp_path)])
+                 "--no-confirm", "--quiet", "--out", str(tmp_path), "--overwrite"])
     assert code == 1
     assert not (tmp_path / "tune.json").exists()
     import json
