@@ -31,4 +31,9 @@ from .actuator import limit_force
 from .lqg import (LQGController, LQGDesign, LQGWeights, LinearModel, design_lqg, discretise,
                   kanai_tajimi, linear_model)
 
+from . import faults, health, supervisor
+from .faults import FaultInjector, parse_fault, parse_faults
+from .health import HealthMonitor, HealthSettings
+from .supervisor import SafetySupervisor, SupervisorSettings
+
 __all__ = [n for n in dir() if not n.startswith("_")]

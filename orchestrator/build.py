@@ -82,7 +82,9 @@ def _stage(src: FmuSource, staging: Path) -> tuple[Path, list[Path]]:
     shutil.copy2(root / src.folder / f"{src.module}.py", script)
     fmi = staging / f"{src.fmi_module}.py"
     shutil.copy2(root / "common" / "amd_fmi.py", fmi)
-    extra = [fmi]
+    guard = staging / f"{src.module}_guard.py"
+    shutil.copy2(root / "common" / "amd_guard.py", guard)
+    extra = [fmi, guard]
     if src.physics:
         physics = staging / src.physics_package
         shutil.copytree(Path(amdcosim_physics.__file__).parent, physics,

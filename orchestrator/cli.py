@@ -56,6 +56,10 @@ def _scenario(args):
     for k in ("force_limit", "stroke_limit"):
         if getattr(args, k, None) is not None:
             extra[k] = getattr(args, k)
+    if getattr(args, "fault", None):
+        from amdcosim_physics import parse_faults
+        parse_faults(args.fault)                 # a bad --fault is refused before any work
+        extra["faults"] = list(args.fault)
     return Scenario(record=record, pga=_target_pga(args, record), duration=args.duration, step=args.step,
                     sets=parse_sets(getattr(args, "set", None)), **extra)
 
@@ -263,6 +267,10 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", metavar="NAME=VALUE",
                    help="FMU parameter, e.g. k_1=9e7, plant.alpha_1=0.4, controller.C_c=3, "
                         "estimator.known=A (repeatable; default instance: plant)")
+    p.add_argument("--fault", action="append", metavar="TARGET:KIND[=V][@START[-END]]",
+                   help="inject a fault into the active runs, e.g. sensor3:bias=0.5@5s, "
+                        "sensor3:stuck=0@5s, sensor2:dropout@5-6s, actuator:loss=1@5s, "
+                        "actuator:delay=0.05 (repeatable, one per target; docs/safety.md)")
     p.add_argument("--out", default=None, help="output folder (default results/<scenario>)")
     p.add_argument("--fmus", default=str(build.DEFAULT_OUT), help="folder of the built FMUs")
     p.add_argument("--quiet", action="store_true", help="no progress display")

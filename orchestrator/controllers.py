@@ -72,8 +72,8 @@ CONTROLLERS = {
         {name: _mrsmc_gains(g) for name, g in GAIN_SETS.items()},
         "model-reference sliding-mode control fed by the UKF (the paper's, eqs. 12-17)",
         record=("U", "sliding_surface", "tracking_error", "reference_displacement_3",
-                "reference_stroke", "U_unlimited"),
-        final=("saturated_steps",), oracle=True),
+                "reference_stroke", "U_unlimited", "safe_mode"),
+        final=("saturated_steps", "safe_mode", "safe_mode_at", "safe_mode_reason"), oracle=True),
     "lqg": ControllerSpec(
         "lqg", "LQGController", "lqg", "lqg", "amd_lqg", {"default": _lqg_gains(LQGWeights())},
         "LQG (H2) acceleration feedback: LQR on the linearised frame, steady-state Kalman filter",
@@ -134,7 +134,7 @@ def offered(fmus: dict[str, Path]) -> dict[str, tuple[str, Port]]:
     out["a_g"] = ("ground_motion.a_g", Port("a_g", "output", "Real", "m/s2"))
     for name, p in ports(fmus["estimator"]).items():
         if p.causality == "output" and (name.startswith(ESTIMATOR_PREFIX)
-                                        or name == ESTIMATOR_HEALTH):
+                                        or name in (ESTIMATOR_HEALTH, "health_alarm")):
             out[name] = (f"estimator.{name}", p)
     return out
 
@@ -170,9 +170,10 @@ def resolve(choice: str, fmus: dict[str, Path]) -> ControllerWiring:
     elif u.type != "Real" or u.unit != "N":
         problems.append(f"output U is {u.type} in {u.unit or 'no unit'}, expected Real in N")
     sources, missing = {}, []
+    from .system import SAFETY_LEFT_AT_START
     for name, p in mine.items():
-        if p.causality != "input":
-            continue
+        if p.causality != "input" or f"controller.{name}" in SAFETY_LEFT_AT_START:
+            continue                     # safe_mode_reset: the master's, left at 0 in a run
         if name not in offers:
             missing.append(str(p))
             continue

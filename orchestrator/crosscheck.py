@@ -82,7 +82,8 @@ def worker_orchestrator(ssp: Path, duration: float, step: float, scheme: str) ->
     for ref in COMPARED:
         inst, var = ref.split(".")
         record.setdefault(inst, []).append(var)
-    master = Master(comps, sysdef.connections, record=record, scheme=scheme)
+    master = Master(comps, sysdef.connections, record=record, scheme=scheme,
+                    unconnected_ok=sysdef.left_at_start)
     start = {c.name: dict(c.parameters) for c in desc.components}
     for k, v in _overrides(step).items():
         start[k].update(v)

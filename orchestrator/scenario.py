@@ -44,6 +44,13 @@ class Scenario:
     force_limit: float = 0.0                 # N, 0: unlimited (the paper's case)
     stroke_limit: float = 0.0                # m, 0: unlimited
     controller: str = "mrsmc"                # registry name (controllers.py) or a .fmu path
+    faults: list[str] = field(default_factory=list)   # --fault specs (active strategies only)
+
+    @property
+    def fault_parameters(self) -> dict[str, object]:
+        """The plant parameters of the ``--fault`` options (one parser: the core's)."""
+        from amdcosim_physics import parse_faults
+        return parse_faults(self.faults)
 
     @property
     def gain_name(self) -> str:
@@ -176,6 +183,7 @@ def strategy_metrics(res: Results, strategy: str, step: float, weight_N: float |
                                      "flags_seen": int(final["estimator.health_seen"])}
         if "sliding_surface" in res.names["controller"]:
             m["peak_sliding_surface_m_s"] = float(np.max(np.abs(res["controller.sliding_surface"])))
+        m.update(safety_metrics(final))
         stopped = res.extra.get("stopped")
         m["diverged"] = stopped is not None
         m["diverged_at_s"] = None if stopped is None else round(stopped["time_s"], 9)
@@ -185,13 +193,33 @@ def strategy_metrics(res: Results, strategy: str, step: float, weight_N: float |
     return m
 
 
+def safety_metrics(final: dict) -> dict:
+    """safe_mode, safe_mode_at_s, safe_mode_reason, the faults that acted, the health alarm."""
+    from amdcosim_physics import faults, supervisor
+    out = {}
+    if "controller.safe_mode" in final:
+        at = float(final["controller.safe_mode_at"])
+        out["safe_mode"] = at >= 0
+        out["safe_mode_at_s"] = round(at, 9) if at >= 0 else None
+        out["safe_mode_reason"] = (supervisor.describe_reason(int(final["controller.safe_mode_reason"]))
+                                   if at >= 0 else None)
+    if "estimator.health_alarm_at" in final:
+        at = float(final["estimator.health_alarm_at"])
+        out["health_alarm_at_s"] = round(at, 9) if at >= 0 else None
+    if "plant.faults_acted" in final:
+        out["faults_acted"] = faults.describe_flags(int(final["plant.faults_acted"]))
+    return out
+
+
 def divergence_monitor(names: list[str], limit: float = DIVERGENCE_DRIFT):
     """Stop a run once an interstory drift exceeds ``limit`` or the plant goes non-finite."""
     cols = [names.index(f"interstory_drift_{i}") for i in (1, 2, 3)]
+    # an injected sensor dropout makes a measured value NaN by design: not a divergence
+    response = [j for j, n in enumerate(names) if not n.startswith("measured_")]
 
     def monitor(k, data):
         row = data["plant"][k]
-        if not np.all(np.isfinite(row)):
+        if not np.all(np.isfinite(row[response])):
             return "non-finite plant response"
         d = row[cols]
         if np.any(np.abs(d) > limit):
@@ -249,8 +277,9 @@ def start_values(scenario: Scenario, strategy: str, allow_unstable: bool,
     # the limits are physical: end-stops at the stroke limit, the actuator's force limit
     physical = {k: v for k, v in (("stroke_max", scenario.stroke_limit),
                                   ("actuator_force_limit", scenario.force_limit)) if v}
+    faults = scenario.fault_parameters if config == "amd" else {}
     out = {"plant": {**base.get("plant", {}), "noise_rms": scenario.noise_rms, **physical,
-                     **scenario.sets.get("plant", {}), "configuration": config},
+                     **scenario.sets.get("plant", {}), **faults, "configuration": config},
            "estimator": {**base.get("estimator", {}), "noise_rms": scenario.noise_rms,
                          "observer": scenario.observer, "configuration": config,
                          "measurement_timing": "end" if scheme == "gauss-seidel" else "start",
@@ -266,6 +295,8 @@ def start_values(scenario: Scenario, strategy: str, allow_unstable: bool,
                              "force_limit": scenario.force_limit,
                              "stroke_limit": scenario.stroke_limit,
                              "allow_unstable": allow_unstable,
+                             # the printed gains are run to show their divergence: no safe mode
+                             "supervise": not allow_unstable,
                              **scenario.sets.get("controller", {})}
     else:
         out["controller"] = controller_start_values(scenario, wiring)
@@ -354,6 +385,7 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path,
     spec, _ = lookup(scenario.controller)        # refuses an unknown name or a missing file
     if spec is not None and spec.name == "mrsmc":
         scenario.gain_values    # validates the gain-set name
+    fault_parameters = scenario.fault_parameters     # validates --fault before any work
     fmus = build.ensure_built(fmu_dir)
     from .ssp import read_ssd, validate
     validate(read_ssd(), fmus)          # the wiring, checked before anything runs
@@ -379,6 +411,7 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path,
                      "force_limit_N": scenario.force_limit or None,
                      "stroke_limit_m": scenario.stroke_limit or None,
                      "observer": scenario.observer, "noise_rms_m_s2": scenario.noise_rms,
+                     "faults": scenario.faults, "fault_parameters": fault_parameters,
                      "one_step_delay": "U computed at step k acts on the plant over step k+1"},
         "modal": {k: summary[k] for k in ("omega_rad_s", "frequency_hz", "amd")},
         "building_weight_N": summary["weight_N"],
@@ -507,6 +540,19 @@ def write_report(metrics: dict, out_dir: Path) -> Path:
                      + " | " + ", ".join(f"{v:.4g}" for v in r["l2_drift_m"])
                      + f" | {st} | {fo} | {div} | {r['wall_s']:.2f} | "
                      f"{r['timing']['real_time_factor']:.1f} |")
+    safety = [(n, r) for n, r in metrics["runs"].items() if "safe_mode" in r]
+    if safety:
+        lines += ["", "## Faults and safe mode", "",
+                  f"- injected (active strategies only): {', '.join(sc.get('faults') or []) or 'none'}",
+                  "", "| strategy | faults that acted | estimator alarm at | safe mode | at | reason |",
+                  "| --- | --- | --- | --- | --- | --- |"]
+        for n, r in safety:
+            alarm, switch = r.get("health_alarm_at_s"), r["safe_mode_at_s"]
+            alarm = "-" if alarm is None else f"{alarm:.3f} s"
+            switch = "-" if switch is None else f"{switch:.3f} s"
+            lines.append(f"| {n} | {', '.join(r.get('faults_acted') or []) or 'none'} | {alarm} | "
+                         f"{'yes' if r['safe_mode'] else 'no'} | {switch} | "
+                         f"{r['safe_mode_reason'] or '-'} |")
     for key, title in (("table3", f"Table 3 (amd: {sc.get('controller', 'mrsmc')}) beside the paper"),
                        ("table3_oracle", "Table 3 with the true states (amd-oracle)")):
         t = table3_lines(metrics, key)

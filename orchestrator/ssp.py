@@ -16,6 +16,7 @@ from xml.etree import ElementTree as ET
 from fmpy import read_model_description
 
 from .fmi_host import SystemStructureError
+from .system import SAFETY_LEFT_AT_START
 
 NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
       "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
@@ -153,7 +154,8 @@ def validate(desc: SystemDescription, fmus: dict[str, Path]) -> None:
         fed[dst] = src
     for c in desc.components:
         for name, v in variables[c.name].items():
-            if v.causality == "input" and f"{c.name}.{name}" not in fed:
+            if (v.causality == "input" and f"{c.name}.{name}" not in fed
+                    and f"{c.name}.{name}" not in SAFETY_LEFT_AT_START):
                 raise SystemStructureError(f"input {c.name}.{name} is not connected in {desc.name}")
 
 

@@ -38,10 +38,12 @@ ESTIMATOR_RECORD = ([f"est_{n}" for n in STATE_NAMES] + [f"est_{p}" for p in PAR
                     + [f"std_{p}" for p in PARAMETER_NAMES]
                     + [f"pseudo_observation_{i}" for i in (1, 2, 3)] + ["nis", "health"])
 CONTROLLER_RECORD = ["U", "sliding_surface", "tracking_error", "reference_displacement_3",
-                     "reference_stroke", "U_unlimited"]
+                     "reference_stroke", "U_unlimited", "safe_mode"]
 #: counters read once at the end of a closed-loop run
-ESTIMATOR_FINAL = ["health_steps", "health_seen"]
-CONTROLLER_FINAL = ["saturated_steps"]
+ESTIMATOR_FINAL = ["health_steps", "health_seen", "health_alarm_at"]
+CONTROLLER_FINAL = ["saturated_steps", "safe_mode", "safe_mode_at", "safe_mode_reason"]
+#: the master's reset of the controller's safe mode: left at 0 (never reset) in a run
+SAFETY_LEFT_AT_START = ("controller.safe_mode_reset",)
 
 #: controller inputs fed by the estimator (same names on both sides)
 CONTROLLER_STATE_INPUTS = ["est_displacement_2", "est_displacement_3", "est_damper_stroke",
@@ -121,29 +123,29 @@ def system_for(strategy: str, ssd=None, ground_motion_fmu: bool = False,
             else:
                 conns.append((src, f"controller.{name}"))
         record = {"plant": PLANT_LOOP_RECORD, "controller": controller.record}
-        final = {"plant": PLANT_FINAL, "controller": controller.final}
+        final = {"plant": PLANT_FINAL + ["faults_acted"], "controller": controller.final}
         if "estimator" in keep:
             record["estimator"] = ESTIMATOR_LOOP_RECORD
             final["estimator"] = ESTIMATOR_FINAL
-        return System(inst, conns, ext, set(), record, final)
+        return System(inst, conns, ext, set(SAFETY_LEFT_AT_START), record, final)
     if strategy == "amd-oracle" and controller is not None and not (
             controller.spec is not None and controller.spec.oracle):
         raise ValueError(f"--strategies amd-oracle: feeds the true states in place of the MRSMC's "
                          f"estimates; not defined for --controller {controller.label}")
     if strategy == "amd":
         inst, conns, ext = wiring({c.name for c in desc.components})
-        return System(inst, conns, ext, set(),
+        return System(inst, conns, ext, set(SAFETY_LEFT_AT_START),
                       {"plant": PLANT_LOOP_RECORD, "estimator": ESTIMATOR_LOOP_RECORD,
                        "controller": CONTROLLER_RECORD},
-                      {"plant": PLANT_FINAL, "estimator": ESTIMATOR_FINAL,
+                      {"plant": PLANT_FINAL + ["faults_acted"], "estimator": ESTIMATOR_FINAL,
                        "controller": CONTROLLER_FINAL})
     if strategy == "amd-oracle":
         inst, conns, ext = wiring({"plant", "controller", *gm})
         conns += [(f"plant.{n[4:]}", f"controller.{n}") for n in CONTROLLER_STATE_INPUTS]
         ext.update({"controller.est_k_3": "true_k_3", "controller.est_alpha": "true_alpha"})
-        return System(inst, conns, ext, set(),
+        return System(inst, conns, ext, {*SAFETY_LEFT_AT_START, "controller.health_alarm"},
                       {"plant": PLANT_LOOP_RECORD, "controller": CONTROLLER_RECORD},
-                      {"plant": PLANT_FINAL, "controller": CONTROLLER_FINAL})
+                      {"plant": PLANT_FINAL + ["faults_acted"], "controller": CONTROLLER_FINAL})
     raise ValueError(f"unknown strategy {strategy!r}; available: {', '.join(STRATEGY_CONFIGURATION)}")
 
 

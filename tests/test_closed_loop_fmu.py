@@ -22,7 +22,8 @@ def test_controller_inputs_are_estimator_outputs(fmu_dir):
     md = read_model_description(str(fmu_dir / "controller.fmu"))
     est = read_model_description(str(fmu_dir / "estimator.fmu"))
     est_out = {v.name for v in est.modelVariables if v.causality == "output"}
-    ins = {v.name for v in md.modelVariables if v.causality == "input"} - {"a_g"}
+    # a_g comes from the record, safe_mode_reset from the master (issue 11)
+    ins = {v.name for v in md.modelVariables if v.causality == "input"} - {"a_g", "safe_mode_reset"}
     assert ins <= est_out          # every controller input is an estimator output, by name
 
 

@@ -46,7 +46,8 @@ EXPECTED_CONNECTIONS = (
         "est_displacement_2", "est_displacement_3", "est_damper_stroke", "est_velocity_2",
         "est_velocity_3", "est_damper_velocity", "est_hysteretic_state_3", "est_k_3", "est_alpha")]
     + [("controller.U", "plant.U"), ("plant.actuator_force", "estimator.U")]   # the applied U
-    + [("ground_motion.a_g", f"{c}.a_g") for c in ("plant", "estimator", "controller")])
+    + [("ground_motion.a_g", f"{c}.a_g") for c in ("plant", "estimator", "controller")]
+    + [("estimator.health_alarm", "controller.health_alarm")])     # the safe mode (issue 11)
 
 
 def test_the_ssd_is_valid_and_drives_the_wiring(fmu_dir):

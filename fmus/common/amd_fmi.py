@@ -60,6 +60,7 @@ UNIT_DEFINITIONS = {
     "J": {"kg": 1, "m": 2, "s": -2},
     "1/s": {"s": -1},
     "s/m": {"s": 1, "m": -1},
+    "m/s3": {"m": 1, "s": -3},
 }
 
 PARAMETER, INPUT, OUTPUT, CALCULATED = "parameter", "input", "output", "calculatedParameter"
@@ -312,7 +313,16 @@ class AmdSlave(_PythonFmuSlave):
         try:
             self.step(current_time, step_size)
             return True
+        except KeyboardInterrupt:   # Ctrl-C inside the step: not fatal; the host sees it logged
+            self._failure = "KeyboardInterrupt: interrupted"
+            self.log(f"{self.instance_name}: t={current_time:.6g} s: KeyboardInterrupt",
+                     Fmi2Status.error)
+            return False
         except Exception as exc:
+            if getattr(exc, "transient", False):   # one step refused (amd_guard.InputRefused)
+                self.log(f"{self.instance_name}: t={current_time:.6g} s: {exc}; step "
+                         "discarded, the state is unchanged", Fmi2Status.error)
+                return False
             self._failure = f"{type(exc).__name__}: {exc}"
             detail = traceback.format_exc(limit=3)
             self.log(f"{self.instance_name}: do_step failed at t={current_time:.6g} s: "

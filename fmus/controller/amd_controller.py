@@ -12,6 +12,7 @@ At initialisation the eigenvalues of the linearised zero dynamics on S = 0 are
 computed; unstable gains are refused with a message that explains why and
 names the remedy, unless ``allow_unstable`` is set.
 """
+import math
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,7 @@ from amd_controller_fmi import AmdSlave as Fmi2Slave
 from amd_controller_fmi import (CALCULATED, INPUT, OUTPUT, PARAMETER, actuator_limit,
                                 declare_actuator_limits, declare_model_parameters, import_core,
                                 model_from_parameters)
+from amd_controller_guard import InputGuard, check_parameters
 
 core = import_core(Path(__file__).parent, "amd_controller_physics")
 
@@ -49,7 +51,9 @@ class AmdController(Fmi2Slave):
 
     description = ("Model-reference sliding-mode controller (MRSMC) of the active mass damper; "
                    "reference model: the structure with the passive TMD")
-    state_attributes = ("_ctrl", "_out", "_x", "saturation", "saturated_steps", "_derived")
+    state_attributes = ("_ctrl", "_out", "_x", "saturation", "saturated_steps", "_derived",
+                        "_supervisor", "_valid", "safe_mode", "safe_mode_reason", "_safe_at",
+                        "_input_logged")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -73,6 +77,55 @@ class AmdController(Fmi2Slave):
         self.port("est_alpha", INPUT, unit="1", start=float(core.paper_structure().alpha[0]),
                   description="estimate of alpha")
         self.port("a_g", INPUT, unit="m/s2", start=0.0, description="ground acceleration a_g")
+        # the safe-mode supervisor (the core's supervisor module; docs/safety.md)
+        self.port("health_alarm", INPUT, unit="1", start=0.0,
+                  description="the estimator's health_alarm: above 0.5 the controller goes to "
+                              "its safe mode")
+        self.port("safe_mode_reset", INPUT, unit="1", start=0.0,
+                  description="above 0.5: leave the (latched) safe mode and resume control")
+        sv = core.SupervisorSettings()
+        alarms = core.supervisor.PAPER_AMD_ALARMS
+        for name, unit, value, text in (
+                ("ramp_time", "s", sv.ramp_time, "in the safe mode U = f (U_switch - c_s dx_4/dt), "
+                                                 "f falling linearly from 1 to 0 over this time; "
+                                                 "then U = 0 (the passive TMD)"),
+                ("safe_damping_ratio", "1", 1.0, "c_s = 2 safe_damping_ratio sqrt(k_a m_a): "
+                                                 "the brake on the damper during the ramp"),
+                ("hold_time", "s", sv.hold_time, "time a force, stroke or surface alarm must "
+                                                 "persist before the safe mode"),
+                ("force_alarm", "N", alarms["force_alarm"], "|U| (before limits) beyond this "
+                                                            "for hold_time: safe mode (0: off)"),
+                ("stroke_alarm", "m", alarms["stroke_alarm"], "|estimated x_4| beyond this for "
+                                                              "hold_time: safe mode (0: off)"),
+                ("surface_alarm", "m/s", alarms["surface_alarm"], "|S| beyond this for hold_time: "
+                                                                  "safe mode (a growing sliding "
+                                                                  "surface; 0: off)")):
+            self.port(name, PARAMETER, unit=unit, start=float(value), description=text)
+        self.port("supervise", PARAMETER, bool, start=True,
+                  description="false: no safe mode, U is the law's within force_limit (to "
+                              "watch an unstable law diverge; experts)")
+        self.port("use_health", PARAMETER, bool, start=True,
+                  description="act on the health_alarm input (false: the supervisor's own "
+                              "checks only)")
+        self.safe_mode = 0
+        self.port("safe_mode", OUTPUT, int, start=0, depends_on=(),
+                  description="0 active control, 1 ramping U to 0, 2 safe mode (U = 0, the "
+                              "passive TMD); latched until safe_mode_reset")
+        self.safe_mode_reason = 0
+        self.port("safe_mode_reason", OUTPUT, int, start=0, depends_on=(),
+                  description="why the safe mode was entered: bits 1 estimator health alarm, "
+                              "2 refused input, 4 non-finite command, 8 force, 16 stroke, "
+                              "32 sliding surface")
+        self._safe_at = -1.0
+        self.port("safe_mode_at", OUTPUT, unit="s", start=-1.0, depends_on=(),
+                  getter=lambda: self._safe_at,
+                  description="time the safe mode was entered (-1: not entered)")
+        self._supervisor = None
+        self._input_logged = False
+        self._input_names = ([n for n, _, _ in _STATE_INPUTS]
+                             + ["est_k_3", "est_alpha", "a_g", "health_alarm", "safe_mode_reset"])
+        self._valid = np.zeros(len(self._input_names))
+        self._guard = InputGuard(self, self._input_names)
         self._out = np.zeros(6)
         for j, (name, unit, text) in enumerate((
                 ("U", "N", "actuator force U on the damper mass (reaction on floor 3)"),
@@ -105,6 +158,7 @@ class AmdController(Fmi2Slave):
         self._ctrl = None
 
     def initialize(self):
+        check_parameters(self)
         model = model_from_parameters(self, core, per_story_boucwen=False)
         gains = core.GainSet(**{name: float(getattr(self, name)) for name, _, _ in _GAINS})
         self._ctrl = core.MRSMC(model, gains, force_limit=actuator_limit(self.force_limit),
@@ -112,6 +166,18 @@ class AmdController(Fmi2Slave):
                                 allow_unstable=bool(self.allow_unstable),
                                 substeps=int(self.substeps))
         self.saturated_steps = 0
+        damper = model.damper
+        self._supervisor = core.SafetySupervisor(core.SupervisorSettings(
+            ramp_time=float(self.ramp_time), hold_time=float(self.hold_time),
+            safe_damping=2.0 * float(self.safe_damping_ratio) * math.sqrt(damper.k_a * damper.m_a),
+            force_limit=actuator_limit(self.force_limit), force_alarm=actuator_limit(self.force_alarm),
+            stroke_alarm=actuator_limit(self.stroke_alarm),
+            surface_alarm=actuator_limit(self.surface_alarm)))
+        self.safe_mode = self.safe_mode_reason = 0
+        self._safe_at = -1.0
+        self._input_logged = False
+        for j, name in enumerate(self._input_names):
+            self._valid[j] = float(getattr(self, name))
         self._derived["effective_top_mass"] = self._ctrl.m_eff
         self._derived["zero_dynamics_growth_rate"] = float(np.max(self._ctrl.eigenvalues.real))
         self._derived["zero_dynamics_min_damping_ratio"] = min(
@@ -122,19 +188,72 @@ class AmdController(Fmi2Slave):
             self.log(f"{self.instance_name}: running with unstable gains: "
                      f"{self._ctrl.instability_message()}", Fmi2Status.warning)
 
+    def _inputs(self, t):
+        """The inputs, each replaced by its last valid value if refused (documented hold);
+        a refusal is logged with the variable and value and sends the loop to safe mode."""
+        valid = self._valid
+        bad = self._guard.bad()
+        if bad is None:
+            for j, name in enumerate(self._input_names):
+                valid[j] = getattr(self, name)
+            self._input_logged = False
+            return
+        guard = self._guard
+        for j, (name, bound, positive) in enumerate(guard.checks):
+            v = float(getattr(self, name))
+            if abs(v) <= bound and not (positive is True and not v > 0) and not (
+                    positive is False and v < 0):
+                valid[j] = v
+        message = guard.message(*bad)
+        self._supervisor.flag(core.supervisor.REASON_INPUT, message)
+        if not self._input_logged:
+            self.log(f"{self.instance_name}: t={t:.6g} s: {message}; its last valid value is "
+                     "held (logged once per run of refusals)", Fmi2Status.warning)
+            self._input_logged = True
+
     def step(self, current_time, step_size):
+        self._inputs(current_time)
+        valid = self._valid
         x = self._x
-        for name, j, _ in _STATE_INPUTS:
-            x[j] = getattr(self, name)
+        for j, (name, i, _) in enumerate(_STATE_INPUTS):
+            x[i] = valid[j]
+        n = len(_STATE_INPUTS)
+        k_3, alpha, a_g, alarm, reset = valid[n], valid[n + 1], valid[n + 2], valid[n + 3], valid[n + 4]
+        sup = self._supervisor
+        if reset > 0.5 and sup.mode != core.supervisor.MODE_ACTIVE:
+            self.log(f"{self.instance_name}: t={current_time:.6g} s: safe mode reset by the "
+                     "master; active control resumes", Fmi2Status.warning)
+            sup.reset()
+            self._safe_at = -1.0
         c = self._ctrl
-        c.step(x, float(self.est_alpha), float(self.est_k_3), float(self.a_g), step_size)
+        c.step(x, alpha, k_3, a_g, step_size)
+        t_end = current_time + step_size
+        was = sup.mode
+        if not self.supervise:
+            U = sup.limit(c.U)
+        else:
+            U = sup.apply(t_end, step_size, c.U,
+                          health_alarm=bool(self.use_health) and alarm > 0.5, stroke=x[3],
+                          surface=c.sliding_surface, force=c.U_unlimited, stroke_rate=x[7])
+        if was == core.supervisor.MODE_ACTIVE and sup.mode != was:
+            self._safe_at = t_end
+            self.log(f"{self.instance_name}: t={t_end:.6g} s: safe mode: "
+                     f"{core.supervisor.describe_reason(sup.reason)} ({sup.detail}); U ramps "
+                     f"to 0 over {sup.settings.ramp_time:g} s, braking the damper, and stays 0 "
+                     "until reset",
+                     Fmi2Status.warning)
+        self.safe_mode = int(sup.mode)
+        self.safe_mode_reason = int(sup.reason)
         out = self._out
-        out[0] = c.U
+        out[0] = U
         out[1] = c.sliding_surface
         out[2] = c.tracking_error
         out[3] = c.ref[2]
         out[4] = c.ref[3]
         out[5] = c.U_unlimited
+        for j in range(1, 6):            # no non-finite output with status OK
+            if not math.isfinite(out[j]):
+                out[j] = 0.0
         self.saturation = int(c.saturation)
         if self.saturation:
             self.saturated_steps += 1

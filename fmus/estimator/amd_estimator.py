@@ -29,6 +29,7 @@ from pythonfmu.enums import Fmi2Status
 from amd_estimator_fmi import AmdSlave as Fmi2Slave
 from amd_estimator_fmi import (INPUT, OUTPUT, PARAMETER, declare_model_parameters,
                                import_core, model_from_parameters)
+from amd_estimator_guard import INPUT_RANGES, InputGuard, check_parameters
 
 core = import_core(Path(__file__).parent, "amd_estimator_physics")
 
@@ -65,7 +66,9 @@ class AmdEstimator(Fmi2Slave):
 
     description = ("Modified (eq. 18 pseudo-observation) or acceleration-only UKF estimating "
                    "the states and k_1..k_3, alpha, A, beta, gamma of the Bouc-Wen frame")
-    state_attributes = ("_ukf", "_first", "_previous_inputs", "_out", "_acc", "health", "health_steps", "health_seen")
+    state_attributes = ("_ukf", "_first", "_previous_inputs", "_out", "_acc", "health",
+                        "health_steps", "health_seen", "_monitor", "_alarm", "health_reason",
+                        "_alarm_at", "_refused_logged", "_failed_outputs")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -125,12 +128,50 @@ class AmdEstimator(Fmi2Slave):
         self.health_seen = 0
         self.port("health_seen", OUTPUT, int, start=0, depends_on=(),
                   description="bitwise OR of every health flag so far")
+        # the health monitor (the core's health module; docs/safety.md)
+        hs = core.HealthSettings()
+        for name, kind, unit, value, text in (
+                ("health_window", int, None, hs.window_steps,
+                 "steps W of the windowed NIS test of health_alarm"),
+                ("health_false_alarm_probability", float, "1", hs.false_alarm_probability,
+                 "probability per window of the chi-square bound"),
+                ("health_nis_inflation", float, "1", hs.nis_inflation,
+                 "the NIS bound is this factor times the chi-square quantile"),
+                ("health_max_refused", int, None, hs.max_refused,
+                 "consecutive steps with refused measurements before health_alarm")):
+            self.port(name, PARAMETER, kind, unit=unit, start=value, description=text)
+        self._alarm = np.zeros(3)           # health_alarm, nis_statistic, health_alarm_at
+        for j, (name, text) in enumerate((
+                ("health_alarm", "1 while a health test fails (health_reason says which), "
+                                 "else 0"),
+                ("nis_statistic", "windowed NIS sum over its bound (above 1: the test fails)"),
+                ("health_alarm_at", "time of the first health alarm (-1: none so far)"))):
+            self.port(name, OUTPUT, unit="s" if name.endswith("_at") else "1",
+                      start=-1.0 if name.endswith("_at") else 0.0, description=text,
+                      getter=(lambda j=j: self._alarm[j]), depends_on=())
+        self.health_reason = 0
+        self.port("health_reason", OUTPUT, int, start=0, depends_on=(),
+                  description="bits of the failed health tests: 1 windowed NIS, 2 covariance, "
+                              "4 non-finite estimate, 8 estimate out of physical bounds, "
+                              "16 measurements refused too long")
+        self._monitor = None
+        self._alarm_at = -1.0
+        self._refused_logged = False
+        self._failed_outputs = None
+        self._guard = InputGuard(self, ("measured_acceleration_1", "measured_acceleration_2",
+                                        "measured_acceleration_3", "measured_damper_acceleration",
+                                        "a_g", "U"))
         self._ukf = None
         self._first = True
         self._acc = np.zeros(4)
 
     def initialize(self):
+        check_parameters(self)
         model = model_from_parameters(self, core, per_story_boucwen=False)
+        self._alarm[:] = (0.0, 0.0, -1.0)
+        self.health_reason = 0
+        self._refused_logged = False
+        self._failed_outputs = None
         kw = {name: (int(getattr(self, name)) if kind is int else float(getattr(self, name)))
               for name, kind, _, _ in _SETTINGS}
         settings = core.ObserverSettings(
@@ -142,6 +183,13 @@ class AmdEstimator(Fmi2Slave):
             raise core.ParameterError(
                 f"measurement_timing: {self.measurement_timing!r} is not end, start or replay")
         self._ukf = core.BoucWenUKF(model, settings)
+        self._monitor = core.HealthMonitor(core.HealthSettings(
+            window_steps=int(self.health_window),
+            false_alarm_probability=float(self.health_false_alarm_probability),
+            nis_inflation=float(self.health_nis_inflation),
+            max_refused=int(self.health_max_refused)),
+            nominal=[self._ukf.nominal[p] for p in core.PARAMETER_NAMES],
+            n_exponent=model.structure.n)
         self._first = True
         self._previous_inputs = (0.0, 0.0)
         self.health_steps = self.health_seen = 0
@@ -157,13 +205,37 @@ class AmdEstimator(Fmi2Slave):
             self.health_seen |= h
 
     def step(self, current_time, step_size):
+        if self._failed_outputs is not None:
+            raise FloatingPointError(self._failed_outputs)
         acc = self._acc
         acc[0] = self.measured_acceleration_1
         acc[1] = self.measured_acceleration_2
         acc[2] = self.measured_acceleration_3
         acc[3] = self.measured_damper_acceleration
         a_g, U = float(self.a_g), float(self.U)
+        bad = self._guard.bad()
+        if bad is not None:
+            # documented behaviour: a non-finite or out-of-range input is dropped like a
+            # missing measurement (prediction only with the last valid a_g, U; flag 8)
+            for j, name in enumerate(("measured_acceleration_1", "measured_acceleration_2",
+                                      "measured_acceleration_3",
+                                      "measured_damper_acceleration")):
+                if not abs(acc[j]) <= INPUT_RANGES[name]:
+                    acc[j] = np.nan
+            if not abs(a_g) <= INPUT_RANGES["a_g"]:
+                a_g = np.nan
+            if not abs(U) <= INPUT_RANGES["U"]:
+                U = np.nan
+            if not self._refused_logged:
+                kind = "out-of-range" if np.isfinite(bad[1]) else "non-finite"
+                self.log(f"{self.instance_name}: t={current_time:.6g} s: {kind} measurement "
+                         f"or input refused: {self._guard.message(*bad)}; prediction only "
+                         "(logged once per run of refusals)", Fmi2Status.warning)
+                self._refused_logged = True
+        else:
+            self._refused_logged = False
         ukf = self._ukf
+        dof = ukf.n_acc + (3 if ukf.n_z and ukf.z_pseudo is not None else 0)
         timing = self.measurement_timing
         ukf.health = 0
         if timing == "end":
@@ -175,8 +247,29 @@ class AmdEstimator(Fmi2Slave):
             self._previous_inputs = (a_g, U)
         elif not self._first:            # replay; at t_0 there is nothing to do yet
             ukf.step(acc, a_g, U, step_size)
-        if ukf.health & core.HEALTH_MEASUREMENT_REFUSED:
+        refused = bool(ukf.health & core.HEALTH_MEASUREMENT_REFUSED)
+        if refused and bad is None:
             self.log(f"{self.instance_name}: t={current_time:.6g} s: non-finite measurement "
                      "or input refused, prediction only", Fmi2Status.warning)
         self._first = False
         self._refresh()
+        out = self._out
+        bits = self._monitor.update(ukf.nis, dof, refused,
+                                    bool(ukf.health & core.HEALTH_COVARIANCE_REPAIRED),
+                                    ukf.x, ukf.P, out[11:18])
+        t_end = current_time + step_size
+        if bits and self._alarm_at < 0:
+            self._alarm_at = t_end
+            self.log(f"{self.instance_name}: t={t_end:.6g} s: health alarm: "
+                     f"{core.health.describe_alarm(bits)} (NIS statistic "
+                     f"{self._monitor.statistic:.3g})", Fmi2Status.warning)
+        self._alarm[0] = 1.0 if bits else 0.0
+        self._alarm[1] = self._monitor.statistic if np.isfinite(self._monitor.statistic) else 0.0
+        self._alarm[2] = self._alarm_at
+        self.health_reason = int(bits)
+        if not np.all(np.isfinite(out)):
+            j = int(np.argmax(~np.isfinite(out)))
+            self._failed_outputs = (f"the estimate became non-finite at t={t_end:.6g} s "
+                                    f"(output {j} = {out[j]!r}); restore a saved FMU state")
+            out[~np.isfinite(out)] = 0.0
+            raise FloatingPointError(self._failed_outputs)

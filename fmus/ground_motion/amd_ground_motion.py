@@ -23,6 +23,7 @@ import numpy as np
 from amd_ground_motion_fmi import AmdSlave as Fmi2Slave
 from amd_ground_motion_fmi import CALCULATED, OUTPUT, PARAMETER
 import amd_ground_motion_records as records
+from amd_ground_motion_guard import check_parameters
 
 _RESOURCES = Path(__file__).parent
 EMBEDDED = {"elcentro": _RESOURCES / "records" / "RSN6_IMPVALL.I_I-ELC180-hor1.AT2"}
@@ -67,13 +68,18 @@ class AmdGroundMotion(Fmi2Slave):
         self._h = None
 
     def initialize(self):
+        check_parameters(self)
         spec = str(self.record)
-        if spec in EMBEDDED:
-            motion = records.read_at2(EMBEDDED[spec], name=spec)
-        else:
-            dt = float(self.record_dt) or None
-            units = str(self.record_units) or None
-            motion = records.load_record(spec, dt=dt, units=units, layout=str(self.record_layout))
+        try:
+            if spec in EMBEDDED:
+                motion = records.read_at2(EMBEDDED[spec], name=spec)
+            else:
+                dt = float(self.record_dt) or None
+                units = str(self.record_units) or None
+                motion = records.load_record(spec, dt=dt, units=units,
+                                             layout=str(self.record_layout))
+        except (OSError, ValueError) as exc:         # named after the parameter
+            raise records.RecordError(f"record = {spec[:200]!r}: {exc}"[:1000]) from None
         self._derived["record_pga"] = motion.pga
         self._derived["record_duration"] = motion.duration
         pga = float(self.pga)

@@ -7,13 +7,25 @@ Inputs ``a_g`` (m/s2) and ``U`` (N) are held over each communication step.
 Outputs are the values at the end of a step computed with the inputs that
 acted during it, so none depends directly on an input (ModelStructure says
 so, and a master sees no algebraic loop through the plant).
+
+Injected faults (parameters ``sensor1..4_*`` and ``actuator_*``, off by
+default; the core's ``faults`` module) act on the measured accelerations and
+on U before it reaches the structure. A non-finite or out-of-range input
+(|a_g| > 100 m/s2, |U| > 1e9 N) refuses the step with fmi2Discard and a log
+line naming it; the state is unchanged and the next step with valid inputs
+proceeds. The one non-finite output by design is an injected dropout
+(``sensorN_dropout``: the reading is NaN, logged as a warning when it starts).
+A state that became non-finite is a latched failure (restore a
+saved FMU state to continue).
 """
 from pathlib import Path
 
+from pythonfmu.enums import Fmi2Status
 
 from amd_plant_fmi import AmdSlave as Fmi2Slave
 from amd_plant_fmi import (CALCULATED, INPUT, OUTPUT, PARAMETER, declare_model_parameters,
                            import_core, model_from_parameters)
+from amd_plant_guard import InputGuard, InputRefused, check_parameters
 
 core = import_core(Path(__file__).parent, "amd_plant_physics")
 
@@ -85,12 +97,16 @@ _ACTUATOR_PARAMETERS = (
 )
 
 
+_MEASURED = core.RESPONSE["measured_acceleration"]
+
+
 class AmdPlant(Fmi2Slave):
     """3-story Bouc-Wen shear frame with a tuned/active mass damper on floor 3."""
 
     description = ("3-story Bouc-Wen shear frame with a mass damper on floor 3 "
                    "(none, locked, tmd or amd), driven by a_g and the actuator force U")
-    state_attributes = ("_sim", "_response", "_derived")
+    state_attributes = ("_sim", "_response", "_derived", "_faults", "_U_applied",
+                        "faults_active", "faults_acted")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -108,6 +124,29 @@ class AmdPlant(Fmi2Slave):
         self.port("U", INPUT, unit="N", start=0.0,
                   description="actuator force U on the damper mass (reaction on floor 3); "
                               "used only when configuration = amd")
+
+        # fault injection (off by default; docs/safety.md, the core's faults module)
+        for prefix, fields, what in (
+                [(f"sensor{i}", core.faults.SENSOR_FIELDS,
+                  f"accelerometer {i} ({core.faults.SENSOR_LABELS[i - 1]})") for i in (1, 2, 3, 4)]
+                + [("actuator", core.faults.ACTUATOR_FIELDS, "actuator")]):
+            for name, kind, unit, neutral, text in fields:
+                self.port(f"{prefix}_{name}", PARAMETER, kind, unit=unit, start=neutral,
+                          description=f"fault injection, {what}: {text}")
+        self._U_applied = 0.0
+        self.port("U_applied", OUTPUT, unit="N", start=0.0, depends_on=(),
+                  getter=lambda: self._U_applied,
+                  description="actuator force that acted over the last step (U after the "
+                              "injected actuator faults)")
+        self.faults_active = 0
+        self.port("faults_active", OUTPUT, int, start=0, depends_on=(),
+                  description="injected faults acting at the last step: bits 1, 2, 4, 8 "
+                              "sensors 1-4, 16 actuator")
+        self.faults_acted = 0
+        self.port("faults_acted", OUTPUT, int, start=0, depends_on=(),
+                  description="bitwise OR of faults_active over the run")
+        self._faults = None
+        self._guard = InputGuard(self, ("a_g", "U"))
 
         self._sim = None
         self._response = core.PlantSimulator(core.PlantModel.build()).response.copy()
@@ -131,7 +170,19 @@ class AmdPlant(Fmi2Slave):
             self.port(name, CALCULATED, unit=unit, start=0.0, description=text,
                       getter=(lambda n=name: self._derived[n]))
 
+    def _fault_model(self):
+        f = core.faults
+        sensors = [f.SensorFault(**{name: getattr(self, f"sensor{i}_{name}")
+                                    for name, *_ in f.SENSOR_FIELDS}) for i in (1, 2, 3, 4)]
+        actuator = f.ActuatorFault(**{name: getattr(self, f"actuator_{name}")
+                                      for name, *_ in f.ACTUATOR_FIELDS})
+        return f.FaultInjector(sensors, actuator, seed=int(self.noise_seed))
+
     def initialize(self):
+        check_parameters(self)
+        self._faults = self._fault_model()
+        self.faults_active = self.faults_acted = 0
+        self._U_applied = 0.0
         model = model_from_parameters(self, core, per_story_boucwen=True)
         model = model._replace(damper=core.DamperParameters(
             model.damper.m_a, model.damper.k_a, model.damper.c_a, float(self.stroke_max),
@@ -149,4 +200,24 @@ class AmdPlant(Fmi2Slave):
         self._derived.update(m_a=model.damper.m_a, k_a=model.damper.k_a, c_a=model.damper.c_a)
 
     def step(self, current_time, step_size):
-        self._sim.step(float(self.a_g), float(self.U), step_size)
+        bad = self._guard.bad()
+        if bad is not None:                 # refused before anything changes
+            raise InputRefused(self._guard.message(*bad))
+        U = float(self.U)
+        faults = self._faults
+        if faults.enabled:
+            U = faults.actuate(current_time, U, step_size)
+        self._sim.step(float(self.a_g), U, step_size)
+        self._U_applied = U if self._sim.config == 3 else 0.0
+        if faults.enabled:
+            faults.corrupt_measurements(current_time + step_size,
+                                        self._response[_MEASURED])
+            new = faults.active & ~self.faults_acted
+            if new:
+                self.log(f"{self.instance_name}: t={current_time + step_size:.6g} s: injected "
+                         f"fault acting on {', '.join(core.faults.describe_flags(new))}"
+                         + (" (dropout: the reading is NaN by design)"
+                            if any(getattr(self, f"sensor{i + 1}_dropout") and new & (1 << i)
+                                   for i in range(4)) else ""), Fmi2Status.warning)
+            self.faults_active = faults.active
+            self.faults_acted = faults.acted

@@ -1,0 +1,185 @@
+"""Safe-mode supervisor of an active mass damper controller (any control law).
+
+An active mass damper that fails safe is a passive tuned mass damper: with
+U = 0 the damper mass on its spring and dashpot is the TMD it was designed
+as (eq. 4). :class:`SafetySupervisor` sits between a control law and the
+actuator. Each step it takes the law's command U, the estimator's health
+alarm and the signals it checks itself, and returns the force to apply.
+
+It switches to the safe mode, once, with a reason, when
+
+* the estimator reports an alarm (``REASON_ESTIMATOR``),
+* an input of the controller is non-finite or out of its range
+  (``REASON_INPUT``; the controller holds the input's last valid value),
+* the command U is non-finite (``REASON_COMMAND``),
+* |U| stays above ``force_alarm`` for ``hold_time`` (``REASON_FORCE``),
+* |x_4| (the damper stroke) stays above ``stroke_alarm`` for ``hold_time``
+  (``REASON_STROKE``),
+* |S| (a sliding surface, if the law has one) stays above ``surface_alarm``
+  for ``hold_time`` (``REASON_SURFACE``: the surface grows instead of being
+  reached).
+
+In the safe mode the actuator lets go gradually while it sheds the damper's
+surplus motion: from the switch at t_s,
+
+    U(t) = f(t) [U_switch - c_s dx_4/dt],   f = max(0, 1 - (t - t_s)/ramp_time)
+
+U_switch the last force applied (so U has no step), c_s (``safe_damping``) a
+pure damper between floor 3 and the damper mass, which can only take energy
+out. After ``ramp_time`` U stays 0: the passive TMD. With c_s = 0 this is a
+linear ramp from the last U to 0. The brake is what keeps a switch in the
+middle of the strong motion within 5 % of the passive TMD (docs/safety.md):
+the active damper moves about five times as far as the TMD, and released
+without braking it hands that energy back to the structure.
+
+The mode is latched: only :meth:`reset` (the master's reset input) returns to
+active control, so the loop never chatters between modes. Whatever happens,
+the returned force is finite and |U| <= ``force_limit``.
+
+Modes: ``MODE_ACTIVE`` 0, ``MODE_RAMP`` 1 (ramping to 0), ``MODE_SAFE`` 2
+(U = 0, the passive TMD).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .parameters import ParameterError
+
+MODE_ACTIVE, MODE_RAMP, MODE_SAFE = 0, 1, 2
+REASON_ESTIMATOR = 1
+REASON_INPUT = 2
+REASON_COMMAND = 4
+REASON_FORCE = 8
+REASON_STROKE = 16
+REASON_SURFACE = 32
+REASON_NAMES = {REASON_ESTIMATOR: "estimator health alarm",
+                REASON_INPUT: "non-finite or out-of-range controller input",
+                REASON_COMMAND: "non-finite control command",
+                REASON_FORCE: "commanded force beyond force_alarm for hold_time",
+                REASON_STROKE: "damper stroke beyond stroke_alarm for hold_time",
+                REASON_SURFACE: "sliding surface beyond surface_alarm for hold_time"}
+
+
+#: alarm thresholds for the paper's AMD (the controller FMU's defaults): about twice the
+#: largest |U| (2.9 MN), |x_4| (1.56 m) and five times the largest |S| (0.38 m/s) of the
+#: fault-free runs over five records at 490 Gal (docs/safety.md)
+PAPER_AMD_ALARMS = {"force_alarm": 8.0e6, "stroke_alarm": 3.0, "surface_alarm": 2.0}
+
+
+def describe_reason(bits: int) -> str:
+    return "; ".join(text for b, text in REASON_NAMES.items() if bits & b) or "none"
+
+
+@dataclass(frozen=True)
+class SupervisorSettings:
+    """Thresholds (inf: check off) and the ramp; defaults and their basis in docs/safety.md."""
+
+    ramp_time: float = 1.0          # s, U -> 0 (with the brake) linearly
+    safe_damping: float = 0.0       # N s/m, c_s of the braking force -c_s dx_4/dt
+    hold_time: float = 0.05         # s a force, stroke or surface alarm must persist
+    force_limit: float = math.inf   # N, |U| clipped to it always
+    force_alarm: float = math.inf   # N
+    stroke_alarm: float = math.inf  # m
+    surface_alarm: float = math.inf  # unit of the law's surface (m/s for the MRSMC)
+
+    def validate(self) -> "SupervisorSettings":
+        if not (math.isfinite(self.safe_damping) and self.safe_damping >= 0):
+            raise ParameterError(f"safe_damping = {self.safe_damping!r}: must be a finite "
+                                 "number >= 0 (N s/m)")
+        for name in ("ramp_time", "hold_time"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0 <= v <= 60):
+                raise ParameterError(f"{name} = {v!r}: must be a finite number of seconds "
+                                     "in [0, 60]")
+        for name in ("force_limit", "force_alarm", "stroke_alarm", "surface_alarm"):
+            v = getattr(self, name)
+            if not v > 0:
+                raise ParameterError(f"{name} = {v!r}: must be > 0 (inf: off)")
+        return self
+
+
+class SafetySupervisor:
+    """The latch, the ramp and the checks of the module docstring (no allocation per step)."""
+
+    def __init__(self, settings: SupervisorSettings | None = None):
+        self.settings = (settings or SupervisorSettings()).validate()
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to active control (the master's reset); clears the timers."""
+        self.mode = MODE_ACTIVE
+        self.reason = 0
+        self.detail = ""
+        self.switched_at: float | None = None
+        self._U_switch = 0.0
+        self.U = 0.0
+        self._over = [0.0, 0.0, 0.0]      # time spent beyond force, stroke, surface alarms
+        self._pending = 0
+        self._pending_detail = ""
+
+    def flag(self, reason: int, detail: str) -> None:
+        """Report a fault found outside :meth:`apply` (e.g. a refused input); acted on at
+        the next :meth:`apply`."""
+        if not self._pending:
+            self._pending_detail = detail
+        self._pending |= reason
+
+    def apply(self, t: float, dt: float, U: float, health_alarm: bool = False,
+              stroke: float = 0.0, surface: float = 0.0, force: float | None = None,
+              stroke_rate: float = 0.0) -> float:
+        """The force to apply at time ``t`` (the end of the step of length ``dt``) for the
+        law's command ``U``; ``force`` (default ``U``) is the command checked against
+        ``force_alarm`` (e.g. the law's force before its own limits)."""
+        s = self.settings
+        if force is None:
+            force = U
+        if self.mode == MODE_ACTIVE:
+            reason, detail = self._pending, self._pending_detail
+            if health_alarm:
+                reason |= REASON_ESTIMATOR
+                detail = detail or "the estimator's health_alarm is set"
+            if not (math.isfinite(U) and math.isfinite(force)):
+                reason |= REASON_COMMAND
+                detail = detail or f"U = {U!r}"
+            for j, (value, limit, bit, what) in enumerate((
+                    (force, s.force_alarm, REASON_FORCE, "|U|"),
+                    (stroke, s.stroke_alarm, REASON_STROKE, "|x_4|"),
+                    (surface, s.surface_alarm, REASON_SURFACE, "|S|"))):
+                if abs(value) > limit:          # NaN compares False: handled above
+                    self._over[j] += dt
+                    if self._over[j] >= s.hold_time - 1e-12:
+                        reason |= bit
+                        detail = detail or (f"{what} = {abs(value):.4g} > {limit:.4g} for "
+                                            f"{self._over[j]:.3g} s")
+                else:
+                    self._over[j] = 0.0
+            self._pending = 0
+            if reason:
+                self.mode = MODE_RAMP if s.ramp_time > 0 else MODE_SAFE
+                self.reason = reason
+                self.detail = detail
+                self.switched_at = t
+                self._U_switch = self.U        # the last force applied: no step in U
+            else:
+                self.U = self.limit(U)
+                return self.U
+        if self.mode == MODE_RAMP:
+            elapsed = t - self.switched_at
+            frac = 1.0 - elapsed / s.ramp_time if s.ramp_time > 0 else 0.0
+            if frac <= 0.0:
+                self.mode = MODE_SAFE
+                self.U = 0.0
+            else:
+                brake = -s.safe_damping * stroke_rate if math.isfinite(stroke_rate) else 0.0
+                self.U = self.limit(frac * (self._U_switch + brake))
+            return self.U
+        self.U = 0.0
+        return 0.0
+
+    def limit(self, U: float) -> float:
+        """U within +-force_limit; a non-finite U becomes 0."""
+        if not math.isfinite(U):
+            return 0.0
+        lim = self.settings.force_limit
+        return max(-lim, min(lim, U))

@@ -1,0 +1,160 @@
+"""The health monitor and the safe-mode supervisor of the physics core (issue 11, section 2),
+against SciPy's chi-square quantiles, simulated chi-square innovations and hand-worked ramps."""
+import math
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from amdcosim_physics import (HealthMonitor, HealthSettings, ParameterError, SafetySupervisor,
+                              SupervisorSettings)
+from amdcosim_physics.health import (ALARM_COVARIANCE, ALARM_NIS, ALARM_NO_DATA,
+                                     ALARM_NON_FINITE, ALARM_OUT_OF_BOUNDS, chi2_upper_quantile)
+from amdcosim_physics.supervisor import (MODE_ACTIVE, MODE_RAMP, MODE_SAFE, REASON_COMMAND,
+                                         REASON_ESTIMATOR, REASON_FORCE, REASON_INPUT,
+                                         REASON_STROKE, REASON_SURFACE)
+
+X0 = np.zeros(11)
+P0 = np.eye(18) * 1e-6
+ONES = np.ones(7)          # parameters equal to the (unit) nominal values
+
+
+@pytest.mark.parametrize("p, dof", [(1e-6, 1200), (1e-3, 600), (1e-9, 6000), (0.01, 200)])
+def test_chi2_quantile_against_scipy(p, dof):
+    assert chi2_upper_quantile(p, dof) == pytest.approx(stats.chi2.isf(p, dof), rel=2e-3)
+
+
+def _feed(mon, nis_values, dof=6):
+    first = None
+    for k, v in enumerate(nis_values):
+        if mon.update(v, dof, False, False, X0, P0, ONES) & ALARM_NIS and first is None:
+            first = k
+    return first
+
+
+def test_consistent_innovations_false_alarm_rate():
+    """Chi-square(6) NIS: with the bound of probability 1e-2 (no inflation) the fraction of
+    windows in alarm is near 1e-2; with the defaults (1e-6, x2) there is none."""
+    rng = np.random.default_rng(1)
+    nis = rng.chisquare(6, 200_000)
+    mon = HealthMonitor(HealthSettings(window_steps=200, false_alarm_probability=1e-2,
+                                       nis_inflation=1.0))
+    flags = 0
+    for k, v in enumerate(nis):
+        bits = mon.update(v, 6, False, False, X0, P0, ONES)
+        if (k + 1) % 200 == 0 and k >= 200:       # disjoint windows
+            flags += bool(bits & ALARM_NIS)
+    rate = flags / (len(nis) // 200 - 1)
+    assert 0.002 < rate < 0.03
+    assert _feed(HealthMonitor(), nis) is None
+
+
+def test_inconsistent_innovations_detected_within_a_window():
+    """NIS 8 times too large (innovations 2.8 times the assumed std): the window mean 48
+    passes the default bound 5 x 7.23 = 36 within the window."""
+    rng = np.random.default_rng(2)
+    nis = np.concatenate([rng.chisquare(6, 3000), 8 * rng.chisquare(6, 3000)])
+    first = _feed(HealthMonitor(), nis)
+    assert first is not None and 3000 <= first < 3200
+
+
+def test_other_alarms():
+    mon = HealthMonitor(HealthSettings(max_refused=3))
+    for _ in range(2):
+        assert mon.update(0.0, 6, True, False, X0, P0, ONES) == 0
+    assert mon.update(0.0, 6, True, False, X0, P0, ONES) & ALARM_NO_DATA
+    x = X0.copy()
+    x[2] = math.nan
+    assert mon.update(6.0, 6, False, False, x, P0, ONES) & ALARM_NON_FINITE
+    assert mon.update(math.inf, 6, False, False, X0, P0, ONES) & ALARM_NON_FINITE
+    x = X0.copy()
+    x[9] = 1.6          # A = beta + gamma = 1 (the unit "estimates"): the bound of |z| is 1
+    assert mon.update(6.0, 6, False, False, x, P0, ONES) & ALARM_OUT_OF_BOUNDS
+    p = ONES.copy()
+    p[4] = 8.0          # A = 8, beta + gamma = 2: bound 4^(1/5) = 1.32, 1.5 x = 1.98
+    assert not mon.update(6.0, 6, False, False, x, P0, p) & ALARM_OUT_OF_BOUNDS
+    x = X0.copy()
+    x[3] = 6.0
+    assert mon.update(6.0, 6, False, False, x, P0, ONES) & ALARM_OUT_OF_BOUNDS
+    r = ONES.copy()
+    r[3] = 0.001                                   # alpha at 0.1 % of its nominal value
+    assert mon.update(6.0, 6, False, False, X0, P0, r) & ALARM_OUT_OF_BOUNDS
+    P = P0.copy()
+    P[4, 4] = -1.0
+    assert mon.update(6.0, 6, False, False, X0, P, ONES) & ALARM_COVARIANCE
+    P[4, 4] = 4.0                                  # a velocity std of 2 m/s
+    assert mon.update(6.0, 6, False, False, X0, P, ONES) & ALARM_COVARIANCE
+    assert mon.update(6.0, 6, False, False, X0, P0, ONES) == 0
+    assert mon.first_alarm_step == 3
+    with pytest.raises(ParameterError, match="window_steps"):
+        HealthSettings(window_steps=0).validate()
+
+
+def _drive(sup, U, n, dt=0.001, **kw):
+    return [sup.apply((k + 1) * dt, dt, U, **kw) for k in range(n)]
+
+
+def test_ramp_latch_and_reset():
+    dt = 0.001
+    sup = SafetySupervisor(SupervisorSettings(ramp_time=0.1))
+    assert _drive(sup, 1000.0, 10) == [1000.0] * 10
+    t_sw = 0.011
+    out = [sup.apply(t_sw + k * dt, dt, 5e3, health_alarm=(k == 0)) for k in range(150)]
+    assert sup.reason == REASON_ESTIMATOR and sup.switched_at == pytest.approx(t_sw)
+    # linear from the last applied force (1000 N, no step) to 0 at t_sw + 0.1 s, then 0
+    expect = [max(0.0, 1000.0 * (1 - k * dt / 0.1)) for k in range(150)]
+    np.testing.assert_allclose(out, expect, atol=1e-9)
+    assert sup.mode == MODE_SAFE
+    assert _drive(sup, 5e3, 100) == [0.0] * 100          # latched: the alarm is gone
+    sup.reset()
+    assert sup.mode == MODE_ACTIVE and _drive(sup, 5e3, 3) == [5e3] * 3
+
+
+def test_hold_time_force_stroke_surface_and_limit():
+    s = SupervisorSettings(ramp_time=0.0, hold_time=0.01, force_limit=2e3, force_alarm=3e3,
+                           stroke_alarm=1.0, surface_alarm=2.0)
+    sup = SafetySupervisor(s)
+    assert _drive(sup, 1e4, 5, force=2.5e3) == [2e3] * 5        # clipped, below the alarm
+    out = _drive(sup, 1e4, 20, force=4e3)      # 10 steps = hold_time beyond the alarm
+    assert out[:9] == [2e3] * 9 and out[9:] == [0.0] * 11 and sup.reason == REASON_FORCE
+    for kw, reason in (({"stroke": 1.5}, REASON_STROKE), ({"surface": -3.0}, REASON_SURFACE)):
+        sup = SafetySupervisor(s)
+        _drive(sup, 0.0, 5, **kw)
+        _drive(sup, 0.0, 4)                     # an interruption restarts the timer
+        assert sup.mode == MODE_ACTIVE
+        _drive(sup, 0.0, 10, **kw)
+        assert sup.mode == MODE_SAFE and sup.reason == reason
+    sup = SafetySupervisor(s)
+    assert sup.apply(0.001, 0.001, math.nan) == 0.0 and sup.reason == REASON_COMMAND
+    sup = SafetySupervisor(SupervisorSettings(ramp_time=0.05))
+    sup.apply(0.001, 0.001, 10.0)
+    sup.flag(REASON_INPUT, "input a_g = nan refused")
+    assert sup.apply(0.002, 0.001, 10.0) == 10.0 and sup.mode == MODE_RAMP
+    assert sup.reason == REASON_INPUT and "a_g" in sup.detail
+    with pytest.raises(ParameterError, match="ramp_time"):
+        SupervisorSettings(ramp_time=-1).validate()
+
+
+def test_braking_ramp_hand_computed():
+    """U = f (U_switch - c_s v), f = 1 - (t - t_s)/ramp_time, then 0; clipped to the limit."""
+    dt, c_s = 0.001, 2e5
+    sup = SafetySupervisor(SupervisorSettings(ramp_time=0.5, safe_damping=c_s, force_limit=3e5))
+    sup.apply(dt, dt, 1e5)
+    v = np.sin(np.arange(700) * 0.02)
+    out = [sup.apply(2 * dt + k * dt, dt, 9e9, health_alarm=True, stroke_rate=v[k])
+           for k in range(700)]
+    f = np.maximum(0.0, 1 - np.arange(700) * dt / 0.5)
+    expect = np.clip(f * (1e5 - c_s * v), -3e5, 3e5)
+    expect[f <= 0] = 0.0
+    np.testing.assert_allclose(out, expect, rtol=1e-12, atol=1e-9)
+    assert sup.mode == MODE_SAFE
+
+
+def test_zero_nominal_parameter_found_by_the_fuzz_suite():
+    """beta = 0 as the estimator's nominal value once divided by zero in the bounds check."""
+    nominal = np.array([9.3e7, 7.6e7, 6.2e7, 0.5, 1.0, 0.0, 1.0])
+    mon = HealthMonitor(nominal=nominal)
+    assert mon.update(6.0, 6, False, False, X0, P0, nominal) == 0
+    bad = nominal.copy()
+    bad[5] = math.nan
+    assert mon.update(6.0, 6, False, False, X0, P0, bad) & ALARM_NON_FINITE

@@ -1,0 +1,92 @@
+"""Faults through the three FMUs under the fmpy master (issue 11, sections 2-4).
+
+Every fault of section 1 on a short record (the first 6 s of El Centro at 490 Gal, which
+hold its strong motion): the fault acts, the estimator or the controller's own checks
+detect it, the controller goes to its safe mode, |U| never exceeds the configured force
+limit, and no story drifts more than 1.05 times the passive TMD's peak over the same
+record. A fault-free run over a longer, different record never switches. And the hardened
+FMUs: bad inputs refused with a log line naming them, and continuing after they pass."""
+import math
+
+import numpy as np
+import pytest
+
+from amd_cosim.records import elcentro_peer, elcentro_s00e
+from amd_cosim.scenario import Scenario, run_strategy, safety_metrics, plant_summary
+
+DURATION = 6.0
+FORCE_LIMIT = 3.0e6
+
+
+@pytest.fixture(scope="module")
+def loop(fmu_dir):
+    from amd_cosim import build
+    fmus = build.ensure_built(fmu_dir)
+    truth = plant_summary(fmus["plant"], {})["parameters"]
+
+    def run(strategy="amd", faults=(), sets=None, record=None, duration=DURATION, **kw):
+        sc = Scenario(record=record or elcentro_peer(), duration=duration,
+                      force_limit=kw.pop("force_limit", FORCE_LIMIT), faults=list(faults),
+                      sets=sets or {}, **kw)
+        res = run_strategy(fmus, sc, strategy, sc.ground_acceleration(), truth, progress=False)
+        drift = np.column_stack([res[f"plant.interstory_drift_{i}"] for i in (1, 2, 3)])
+        out = {"peak_drift": np.max(np.abs(drift), axis=0), "res": res}
+        if strategy == "amd":
+            out.update(safety_metrics(res.extra["final"]))
+            out["peak_force"] = float(np.max(np.abs(res["controller.U"])))
+        return out
+    run.tmd = run("tmd")["peak_drift"]
+    return run
+
+
+# fault spec, fault start (s), the detection path expected
+FAULTS = [
+    ("sensor3:stuck=0@2s", 2.0),
+    ("sensor3:bias=0.5@2s", 2.0),
+    ("sensor2:drift=2@2s", 2.0),
+    ("sensor1:gain=0.5@2s", 2.0),
+    ("sensor3:noise=0.5@2s", 2.0),
+    ("sensor3:dropout@2s", 2.0),
+    ("actuator:loss=1@2s", 2.0),
+    ("actuator:stuck=5e5@2s", 2.0),
+    ("actuator:delay=0.05@2s", 2.0),
+]
+
+
+@pytest.mark.parametrize("spec, start", FAULTS, ids=[f[0] for f in FAULTS])
+def test_fault_detected_safe_mode_and_no_worse_than_tmd(loop, spec, start):
+    r = loop(faults=[spec])
+    target = spec.split(":")[0]
+    assert r["faults_acted"] == [target]
+    assert r["safe_mode"], f"{spec}: no safe mode"
+    assert start <= r["safe_mode_at_s"] < start + 1.5, r
+    assert r["peak_force"] <= FORCE_LIMIT * (1 + 1e-12)
+    ratio = r["peak_drift"] / loop.tmd
+    print(f"{spec}: drift/TMD {np.round(ratio, 3)}, switch at {r['safe_mode_at_s']} s "
+          f"({r['safe_mode_reason']}), alarm at {r.get('health_alarm_at_s')} s, "
+          f"peak force {r['peak_force'] / 1e6:.3f} MN")
+    assert np.all(ratio <= 1.05), f"{spec}: drift / TMD = {ratio}"
+    mode = r["res"]["controller.safe_mode"]
+    k = int(np.argmax(mode > 0))
+    assert np.all(mode[k:] > 0), "the safe mode is latched"
+    U = r["res"]["controller.U"]
+    t = r["res"].time
+    assert np.all(U[t >= r["safe_mode_at_s"] + 1.0 + 1e-9] == 0.0), "U = 0 after the ramp"
+
+
+def test_noise_ten_times_the_filters_assumption(loop):
+    """The issue's row 3: --set plant.noise_rms=0.5 (the filter assumes 0.05)."""
+    r = loop(sets={"plant": {"noise_rms": "0.5"}})
+    assert r["safe_mode"] and r["safe_mode_at_s"] < 0.5
+    assert np.all(r["peak_drift"] / loop.tmd <= 1.05)
+
+
+def test_no_false_switch_fault_free_longer_record(loop, shared_data, monkeypatch):
+    """Fault free over 20 s of the other El Centro record (USGS S00E), unlimited actuator."""
+    monkeypatch.setenv("AMD_COSIM_DATA", str(shared_data))
+    r = loop(record=elcentro_s00e(shared_data), duration=20.0, force_limit=0.0)
+    assert r["faults_acted"] == []
+    assert r["health_alarm_at_s"] is None
+    assert not r["safe_mode"] and r["safe_mode_reason"] is None
+    assert np.all(r["res"]["controller.safe_mode"] == 0)
+    assert np.all(r["peak_drift"] < loop.tmd * 1.0)       # the AMD still beats the TMD
