@@ -297,8 +297,6 @@ class Master:
                 if kernel is None:
                     k = n_steps
         except FmiCallError as exc:
-            if any("KeyboardInterrupt" in line for line in exc.log[-2:]):
-                raise KeyboardInterrupt from None    # Ctrl-C inside an FMU's step (amd_fmi)
             partial = Results(times[:k + 1], {n: d[:k + 1] for n, d in data.items()},
                               self.record, _time.perf_counter() - wall0, k,
                               {"step_time_s": {c.name: step_times[i, :k] for i, c in enumerate(comps)}})

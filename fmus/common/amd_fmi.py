@@ -313,11 +313,6 @@ class AmdSlave(_PythonFmuSlave):
         try:
             self.step(current_time, step_size)
             return True
-        except KeyboardInterrupt:   # Ctrl-C inside the step: not fatal; the host sees it logged
-            self._failure = "KeyboardInterrupt: interrupted"
-            self.log(f"{self.instance_name}: t={current_time:.6g} s: KeyboardInterrupt",
-                     Fmi2Status.error)
-            return False
         except Exception as exc:
             if getattr(exc, "transient", False):   # one step refused (amd_guard.InputRefused)
                 self.log(f"{self.instance_name}: t={current_time:.6g} s: {exc}; step "
