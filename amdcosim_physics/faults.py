@@ -64,14 +64,14 @@ ACTUATOR_FIELDS = (
     ("force_scale", float, "1", 1.0, "applied force = force_scale U (0: force lost)"),
     ("stuck", bool, None, False, "stuck actuator: the applied force is stuck_force"),
     ("stuck_force", float, "N", 0.0, "force of a stuck actuator"),
-    ("delay", float, "s", 0.0, "time delay of the applied force behind the command U"),
+    ("fault_delay", float, "s", 0.0, "time delay of the applied force behind the command U"),
 )
 #: admissible ranges of the numeric fault parameters (checked at initialisation)
 FIELD_RANGES = {
     "fault_start": (0.0, 1e6), "fault_end": (0.0, 1e6), "stuck_value": (-1e3, 1e3),
     "bias": (-1e3, 1e3), "drift_rate": (-1e3, 1e3), "gain_error": (-1.0, 100.0),
     "noise_rms": (0.0, 1e3), "force_scale": (-10.0, 10.0), "stuck_force": (-1e9, 1e9),
-    "delay": (0.0, 10.0),
+    "fault_delay": (0.0, 10.0),
 }
 MAX_DELAY_STEPS = 100_000
 
@@ -127,11 +127,11 @@ class ActuatorFault:
     force_scale: float = 1.0
     stuck: bool = False
     stuck_force: float = 0.0
-    delay: float = 0.0
+    fault_delay: float = 0.0
 
     @property
     def configured(self) -> bool:
-        return bool(self.stuck or self.delay or self.force_scale != 1.0)
+        return bool(self.stuck or self.fault_delay or self.force_scale != 1.0)
 
     def validate(self, prefix: str = "actuator") -> "ActuatorFault":
         return _validate(self, prefix, ACTUATOR_FIELDS)
@@ -208,12 +208,12 @@ class FaultInjector:
         if not a.configured:
             return U
         applied = U
-        if a.delay > 0.0:
+        if a.fault_delay > 0.0:
             if self._delay_buf is None:          # allocated once, at the first step
-                n = int(round(a.delay / dt))
-                if abs(n * dt - a.delay) > 1e-9 * max(1.0, a.delay) or not 1 <= n <= MAX_DELAY_STEPS:
+                n = int(round(a.fault_delay / dt))
+                if abs(n * dt - a.fault_delay) > 1e-9 * max(1.0, a.fault_delay) or not 1 <= n <= MAX_DELAY_STEPS:
                     raise ParameterError(
-                        f"actuator_delay = {a.delay!r}: must be a multiple of the step {dt!r} s "
+                        f"actuator_fault_delay = {a.fault_delay!r}: must be a multiple of the step {dt!r} s "
                         f"between 1 and {MAX_DELAY_STEPS} steps")
                 self._delay_buf = np.zeros(n)
             buf = self._delay_buf
@@ -222,7 +222,7 @@ class FaultInjector:
             self._delay_pos = (self._delay_pos + 1) % len(buf)
         on = _in_window(t, a.fault_start, a.fault_end)
         if on:
-            if a.delay > 0.0:
+            if a.fault_delay > 0.0:
                 applied = delayed
             if a.stuck:
                 applied = a.stuck_force
@@ -237,7 +237,7 @@ _SENSOR_KINDS = {"stuck": ("stuck_value", True), "bias": ("bias", True),
                  "drift": ("drift_rate", True), "gain": ("gain_error", True),
                  "noise": ("noise_rms", True), "dropout": (None, False)}
 _ACTUATOR_KINDS = {"scale": ("force_scale", True), "loss": ("force_scale", True),
-                   "stuck": ("stuck_force", True), "delay": ("delay", True)}
+                   "stuck": ("stuck_force", True), "delay": ("fault_delay", True)}
 _TARGETS = "sensor1, sensor2, sensor3 (floors), sensor4 (damper mass), actuator"
 _TIME = r"([0-9.eE+-]+?)\s*s?"
 

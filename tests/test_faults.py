@@ -21,7 +21,7 @@ def test_parse_examples():
     assert parse_fault("actuator:loss=1@5s") == {"actuator_force_scale": 0.0,
                                                  "actuator_fault_start": 5.0}
     assert parse_fault("actuator:loss=0.25") == {"actuator_force_scale": 0.75}
-    assert parse_fault("actuator:delay=0.05") == {"actuator_delay": 0.05}
+    assert parse_fault("actuator:delay=0.05") == {"actuator_fault_delay": 0.05}
     assert parse_fault("sensor4:gain=-0.1,noise=0.2@1e-1s-2.5s") == {
         "sensor4_gain_error": -0.1, "sensor4_noise_rms": 0.2, "sensor4_fault_start": 0.1,
         "sensor4_fault_end": 2.5}
@@ -40,7 +40,7 @@ def test_parse_examples():
     ("sensor3:bias=nan", ["bias", "finite"]),
     ("sensor3:bias=1@soon", ["window 'soon'"]),
     ("sensor3:bias=1@5-4", ["ends (4 s) before it starts (5 s)"]),
-    ("actuator:delay=-1", ["actuator_delay", "[0, 10]"]),
+    ("actuator:delay=-1", ["actuator_fault_delay", "[0, 10]"]),
     ("actuator:bias=1", ["actuator has no fault 'bias'"]),
 ])
 def test_parse_errors_are_one_line_and_name_the_part(spec, words):
@@ -105,10 +105,10 @@ def test_actuator_faults_hand_computed():
     assert inj.acted == 0 or inj.actuator_active == ACTUATOR_BIT
     out, _ = run(ActuatorFault(fault_start=0.003, fault_end=0.006, stuck=True, stuck_force=-7.0))
     np.testing.assert_array_equal(out, [1, 2, 3, -7, -7, -7, 7, 8, 9, 10])
-    out, _ = run(ActuatorFault(delay=0.003))          # from t = 0: three steps behind
+    out, _ = run(ActuatorFault(fault_delay=0.003))          # from t = 0: three steps behind
     np.testing.assert_array_equal(out, [0, 0, 0, 1, 2, 3, 4, 5, 6, 7])
-    with pytest.raises(ParameterError, match="actuator_delay"):
-        FaultInjector(actuator=ActuatorFault(delay=0.0025)).actuate(0.0, 1.0, dt)
+    with pytest.raises(ParameterError, match="actuator_fault_delay"):
+        FaultInjector(actuator=ActuatorFault(fault_delay=0.0025)).actuate(0.0, 1.0, dt)
 
 
 def test_fault_parameters_validated():

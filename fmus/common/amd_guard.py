@@ -45,6 +45,14 @@ PARAMETER_RULES: list[tuple[str, tuple]] = [
     (r"k_a_manual", _R(0.0, 1e12)),
     (r"c_a_manual", _R(0.0, 1e11)),
     (r"substeps", ("int", 1, 10_000)),
+    # plant end-stops and physical actuator (issue 10)
+    (r"stroke_max", _R(0.0, 100.0)),                     # m, 0: no end-stops
+    (r"k_stop", _R(0.0, 1e13)),                          # N/m
+    (r"c_stop", _R(0.0, 1e11)),                          # N s/m
+    (r"actuator_force_limit", _R(0.0, 1e9)),             # N, 0: unlimited
+    (r"actuator_lag|actuator_delay", _R(0.0, 10.0)),     # s
+    # controller filters of the floor-3 error (issue 10)
+    (r"T_w|T_f", _R(0.0, 1e3)),                          # s, 0: none
     # plant sensors
     (r"noise_rms", _R(0.0, 100.0)),                      # m/s2 (estimator: > 0, core)
     (r"noise_seed", ("int", 0, 2**31 - 1)),
@@ -57,7 +65,7 @@ PARAMETER_RULES: list[tuple[str, tuple]] = [
     (r"actuator_force_scale", _R(-10.0, 10.0)),
     (r"actuator_stuck", ("bool",)),
     (r"actuator_stuck_force", _R(-1e9, 1e9)),
-    (r"actuator_delay", _R(0.0, 10.0)),
+    (r"actuator_fault_delay", _R(0.0, 10.0)),
     # estimator
     (r"observer", ("enum", ("modified", "acceleration"))),
     (r"known", ("known",)),
