@@ -121,8 +121,7 @@ def test_cli_refuses_bad_limits(tmp_path, fmu_dir, option, value):
                 "--fmus", str(fmu_dir), "--quiet", "--no-figures")
     name = option[2:].replace("-", "_")
     assert p.returncode == 2 and "Traceback" not in p.stderr
-    # refused by the FMUs' parameter guard (issue 11) with the name, value and range
-    assert f"{name} = {float(value)!r} is outside its admissible range [0, " in p.stderr
+    assert f"{name} = {float(value)!r}: must be > 0" in p.stderr
     assert not (out / "amd.h5").exists()
 
 
