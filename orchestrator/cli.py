@@ -104,6 +104,10 @@ def _scenario(args, ctx=None):
     for k in ("force_limit", "stroke_limit"):
         if getattr(args, k, None) is not None:
             extra[k] = getattr(args, k)
+    if getattr(args, "fault", None):
+        from amdcosim_physics import parse_faults
+        parse_faults(args.fault)                 # a bad --fault is refused before any work
+        extra["faults"] = list(args.fault)
     return Scenario(record=record, pga=_target_pga(args, record), duration=args.duration, step=args.step,
                     sets=parse_sets(getattr(args, "set", None)), **extra)
 
@@ -375,6 +379,10 @@ def make_parser() -> argparse.ArgumentParser:
     _add_controller_options(p, None, None)
     p.add_argument("--csv", action="store_true",
                    help="also write <strategy>.csv next to <strategy>.h5 (HDF5, always written)")
+    p.add_argument("--fault", action="append", metavar="TARGET:KIND[=V][@START[-END]]",
+                   help="inject a fault into the active runs, e.g. sensor3:bias=0.5@5s, "
+                        "sensor3:stuck=0@5s, sensor2:dropout@5-6s, actuator:loss=1@5s, "
+                        "actuator:delay=0.05 (repeatable, one per target; docs/safety.md)")
     _add_set(p, "plant, estimator or controller",
              "k_1=9e7, plant.alpha_1=0.4, controller.C_c=3, estimator.known=A")
     _add_common(p, "results folder (default: results/<record>_pga<PGA>_<duration>s)",

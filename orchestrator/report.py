@@ -67,6 +67,9 @@ DEFINITIONS = {
                "says no",
     "floor acc. AMD/TMD": "AMD value / TMD value of the peak and the RMS absolute floor "
                           "acceleration, per floor (%)",
+    "safe mode": "the controller's latched fail-safe: on an estimator alarm or a failed check "
+                 "of its own, U ramps to 0 over 1 s (braking the damper) and the AMD acts as "
+                 "the passive TMD until the master resets it (docs/safety.md)",
     "energy balance residual": "(input + actuator work - kinetic - elastic - viscous - "
                                "hysteretic) / (input + actuator work) at the end of the run",
     "real-time factor": "simulated seconds per wall-clock second (above 1: faster than real "
@@ -187,6 +190,18 @@ def report_blocks(metrics: dict) -> list[tuple]:
                                   for r in t]))
         if metrics.get(key + "_note"):
             b.append(("p", metrics[key + "_note"]))
+    safety = [(n, r) for n, r in runs.items() if "safe_mode" in r]
+    if safety:
+        b.append(("h", 2, "Faults and safe mode"))
+        b.append(("p", "Injected (active strategies only): "
+                  + (", ".join(sc.get("faults") or []) or "none") + "."))
+        b.append(("table", ["strategy", "faults that acted", "estimator alarm at", "safe mode",
+                            "at", "reason"],
+                  [[label(n), ", ".join(r.get("faults_acted") or []) or "none",
+                    "-" if r.get("health_alarm_at_s") is None else f"{r['health_alarm_at_s']:.3f} s",
+                    "yes" if r["safe_mode"] else "no",
+                    "-" if r["safe_mode_at_s"] is None else f"{r['safe_mode_at_s']:.3f} s",
+                    r["safe_mode_reason"] or "-"] for n, r in safety]))
     from .scenario import cost_table
     header, rows = cost_table(metrics)
     if rows:

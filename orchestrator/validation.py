@@ -259,6 +259,22 @@ def _min_damping(value, args, ctx):
     finite("--min-damping", value, "a damping ratio >= 0 and < 1", 0, strict=False, high=0.999)
 
 
+@check("fault")
+def _fault(value, args, ctx):
+    if not value:
+        return
+    from amdcosim_physics import parse_faults
+    for spec in value:
+        try:
+            parse_faults([spec])
+        except ValueError as exc:
+            raise UsageError("--fault", spec, str(exc).split(": ", 1)[-1]) from None
+    try:
+        parse_faults(value)
+    except ValueError as exc:
+        raise UsageError("--fault", ",".join(value), str(exc).split(": ", 1)[-1]) from None
+
+
 @check("noise")
 def _noise(value, args, ctx):
     finite("--noise", value, "the sensor-noise RMS must be a number of m/s2 >= 0", 0, strict=False)
@@ -478,6 +494,7 @@ def _load_slave_class(name: str):
         spec.loader.exec_module(mod)
         return mod
     fmi = load(src.fmi_module, root / "common" / "amd_fmi.py")
+    load(f"{src.module}_guard", root / "common" / "amd_guard.py")     # as build._stage names it
     if src.records:
         sys.modules[f"{src.module}_records"] = records
     mod = load(src.module, root / src.folder / f"{src.module}.py")

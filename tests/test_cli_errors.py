@@ -88,7 +88,7 @@ def test_set_for_an_instance_no_strategy_runs(tmp_path):
 def test_bad_estimator_value_refused_by_the_fmus_own_check(tmp_path):
     refuse(tmp_path, "run", "--set", "estimator.measurement_timing=sometimes",
            expect=["--set estimator.measurement_timing=sometimes", "refused by the estimator FMU",
-                   "end, start or replay"])
+                   "'end', 'start', 'replay'"])
 
 
 @pytest.mark.parametrize("option, value", [("--pga", "-1"), ("--duration", "0"),
