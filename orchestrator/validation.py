@@ -154,10 +154,11 @@ def _step(value, args, ctx):
 
 @check("record")
 def _record(value, args, ctx):
-    from .records import NAMED_RECORDS, RecordError, load_record
-    if value not in NAMED_RECORDS and not Path(value).is_file():
-        raise UsageError("--record", value, f"neither a known record ({', '.join(NAMED_RECORDS)}) "
-                                            "nor an existing file")
+    from .records import NAMED_RECORDS, RecordError, is_record_id, load_record
+    if value not in NAMED_RECORDS and not is_record_id(value) and not Path(value).is_file():
+        raise UsageError("--record", value, f"neither a known record ({', '.join(NAMED_RECORDS)}, "
+                                            "or an id such as p695-ff:RSN953:a: see amd-cosim "
+                                            "records) nor an existing file")
     try:
         ctx.record = load_record(value, dt=getattr(args, "record_dt", None),
                                  units=getattr(args, "record_units", None),
