@@ -16,6 +16,7 @@ from pathlib import Path
 from . import build
 from .fmi_host import FmiCallError
 from .master import MasterError
+from . import interrupt
 from .outdir import result_folder
 from .records import load_record, write_fmpy_input
 from .validation import UsageError, check_arguments
@@ -514,7 +515,8 @@ def make_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     args = make_parser().parse_args(argv)
     try:
-        return args.func(args)
+        with interrupt.installed():
+            return args.func(args)
     except UsageError as exc:
         print(f"amd-cosim {args.command}: error: {exc}", file=sys.stderr)
         return 2

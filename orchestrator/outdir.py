@@ -7,7 +7,8 @@ folder is never a mix of two runs and never half written:
 * the target exists: it is kept and the new run gets the first free name
   ``<name>_2``, ``<name>_3``, ...; with ``overwrite`` the old folder is
   replaced whole (moved aside, the new one moved in, the old one deleted);
-* the run fails or is interrupted: its partial results are renamed to
+* the run fails or is interrupted (also by a Ctrl-C that Python swallowed, see
+  :mod:`amd_cosim.interrupt`): its partial results are renamed to
   ``<name>_failed`` (or ``<name>_failed_2``, ...) and the console says where; a run that
   fails before writing anything (e.g. a controller FMU whose ports do not fit) leaves nothing.
 """
@@ -18,6 +19,8 @@ import shutil
 import sys
 from contextlib import contextmanager
 from pathlib import Path
+
+from . import interrupt
 
 
 def free_name(target: Path, suffix: str = "") -> Path:
@@ -55,6 +58,7 @@ def result_folder(target: Path, overwrite: bool = False, file=sys.stderr):
     tmp.mkdir()
     try:
         yield tmp, final
+        interrupt.check()         # a Ctrl-C that Python swallowed still fails the run
     except BaseException:
         if not any(tmp.iterdir()):        # refused before anything was written: leave no trace
             tmp.rmdir()

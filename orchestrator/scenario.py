@@ -12,7 +12,7 @@ import numpy as np
 from amdcosim_physics import (GAIN_SETS, MRSMC, GainSet, PlantModel, UnstableGainsError,
                               gains_for_limits, paper_structure)
 
-from . import build
+from . import build, interrupt
 from .fmi_host import Component, SystemStructureError
 from .master import Master, MasterError, Results
 from .records import GroundMotion
@@ -466,6 +466,7 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path,
         print("running the FMUs (on first use on this machine their numba kernels are compiled "
               "and cached, which takes up to a minute)", file=sys.stderr)
     for strategy in strategies:
+        interrupt.check()               # a Ctrl-C swallowed during the previous strategy
         try:
             res = run_strategy(fmus, scenario, strategy, a_g, summary["parameters"], progress,
                                allow_unstable=allow, wiring=wiring)

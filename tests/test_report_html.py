@@ -124,11 +124,6 @@ def test_a_second_run_never_mixes_with_the_first(tmp_path, fmu_dir):
     assert sorted(f.name for f in tmp_path.iterdir()) == ["r", "r_2"]
 
 
-@pytest.mark.xfail(reason="a Ctrl-C that lands while the next strategy's FMUs are instantiated "
-                          "can end the run without the partial-results message (seen once in "
-                          "CI after the bridge's logger fix, which cured the case inside a "
-                          "step); the folder logic itself is test_result_folder_helper",
-                   strict=False)
 def test_an_interrupted_run_leaves_its_partial_results_in_a_failed_folder(tmp_path, fmu_dir):
     """Ctrl-C during the second strategy: a failed exit, none.h5 kept in r_failed/, no r/."""
     proc = subprocess.Popen([EXE, "run", "--duration", "60", "--strategies", "none,tmd",
