@@ -91,6 +91,9 @@ class GainSet:
     T_w: float = 0.0
     #: lag (first-order filter) time constant T_f (s) of the floor-3 error (0: none)
     T_f: float = 0.0
+    #: weight q_2 of floor 2 in the tracked displacement q = x_3 - w_1 x_m3 + q_2 (x_2 - w_1 x_m2)
+    #: (0: floor 3 alone, the paper's; nonzero needs the lag T_f > 0)
+    q2: float = 0.0
 
     def validate(self) -> "GainSet":
         for name, v in asdict(self).items():
@@ -111,6 +114,10 @@ class GainSet:
             if getattr(self, name) < 0:
                 raise ParameterError(f"{name} = {getattr(self, name)!r}: a filter time constant "
                                      "must be >= 0 (s; 0: no filter)")
+        if self.q2 and not self.T_f > 0:
+            raise ParameterError(f"q2 = {self.q2!r}: a floor-2 weight in the tracked displacement "
+                                 "needs the lag T_f > 0 (without it U would need floor 2's "
+                                 "acceleration)")
         return self
 
 
@@ -118,10 +125,11 @@ class GainSet:
 GAIN_SETS = {
     "paper": GainSet(C_c=2.0, a=3.0, b=0.1, w1=0.5, w2=5.0, D=4.9, sharpness=1.0),
     "default": GainSet(C_c=2.0, a=3.0, b=-0.1, w1=0.5, w2=5.0, D=4.9, sharpness=10.0),
-    # washout and lag of the floor-3 error (no static force, damped zero dynamics), designed
-    # for |U| <= 1 MN and |x_4| <= 0.7 m (DESIGN_LIMITS; docs/controller.md)
-    "practical": GainSet(C_c=3.34, a=3.1, b=-0.0693, w1=0.88, w2=2.54, D=4.73, sharpness=8.9,
-                         T_w=3.0, T_f=0.1),
+    # washout and lag of the tracked displacement (no static force, damped zero dynamics) and
+    # floor 2 in it (floor accelerations): `amd-cosim tune` on the whole of both El Centro
+    # records for |U| <= 1 MN and |x_4| <= 0.7 m (DESIGN_LIMITS; docs/controller.md)
+    "practical": GainSet(C_c=3.11512, a=3.6488, b=-0.0517502, w1=0.447198, w2=-0.640772,
+                         D=4.73, sharpness=8.9, T_w=2.3116, T_f=0.119799, q2=-1.22705),
 }
 
 
@@ -197,10 +205,11 @@ def zero_dynamics_matrix(model: PlantModel, gains: GainSet) -> np.ndarray:
     force[:, 0:3], force[:, 3:6] = -K, -C
     # h, dh and the known part of ddh as rows over the state
     h, dh, ddh = np.zeros(n), np.zeros(n), np.zeros(n)
-    h[2], dh[5] = 1.0, 1.0
+    weights = np.array([0.0, gains.q2, 1.0])      # q = weights . (x_1..x_3 - w_1 x_m)
+    h[0:3], dh[3:6] = weights, weights
     if T_w > 0:
         dqbar = np.zeros(n)
-        dqbar[2], dqbar[iq] = 1.0 / T_w, -1.0 / T_w
+        dqbar[0:3], dqbar[iq] = weights / T_w, -1.0 / T_w
         h[iq] = -1.0
         dh = dh - dqbar
         ddh = -(dh) / T_w
@@ -255,8 +264,14 @@ def _sat(S, kappa):
 
 
 @njit(cache=True)
+def _tracked(x, ref, w1, q2, i):
+    """q = x_3 - w_1 x_m3 + q_2 (x_2 - w_1 x_m2) (i = 0), or its rate (i = 4)."""
+    return (x[i + 2] - w1 * ref[i + 2]) + q2 * (x[i + 1] - w1 * ref[i + 1])
+
+
+@njit(cache=True)
 def _control_law(x, p3, ref, ref_dot, a_g, C_c, a, b, w1, w2, D, kappa, m_s, m_a, k_a, c_a,
-                 qbar, T_w, f_lag, T_f, out):
+                 qbar, T_w, f_lag, T_f, q2, out):
     """Eq. 14 (typos corrected; washout and lag of the floor-3 error added) for one
     estimated state ``x`` (11).
 
@@ -266,8 +281,8 @@ def _control_law(x, p3, ref, ref_dot, a_g, C_c, a, b, w1, w2, D, kappa, m_s, m_a
     when T_w = 0); f the floor-3 error in e: f = h, or with T_f > 0 the lagged
     f_lag (df/dt = (h - f)/T_f). Writes out = [U, S, e, de/dt, G] (U before limits).
     """
-    q = x[2] - w1 * ref[2]
-    dq = x[6] - w1 * ref[6]
+    q = _tracked(x, ref, w1, q2, 0)
+    dq = _tracked(x, ref, w1, q2, 4)
     h, dh, ddh_known = q, dq, 0.0          # ddh = ddq + ddh_known
     if T_w > 0.0:
         dqbar = (q - qbar) / T_w
@@ -390,7 +405,7 @@ class MRSMC:
             self._decay = math.exp(-dt / g.T_w) if g.T_w > 0 else 0.0
             self._decay_f = math.exp(-dt / g.T_f) if g.T_f > 0 else 0.0
         # the filter states, exact for their inputs held over dt
-        h = x_est[2] - g.w1 * self.ref[2]
+        h = _tracked(x_est, self.ref, g.w1, g.q2, 0)
         if g.T_w > 0:
             self.qbar = h + self._decay * (self.qbar - h)
             h -= self.qbar
@@ -408,7 +423,7 @@ class MRSMC:
         m_s, m_a, k_a, c_a = self._consts
         _control_law(x_est, self._p3, self.ref, self.ref_dot, a_g, g.C_c, g.a, g.b, g.w1, g.w2,
                      g.D, g.sharpness, m_s, m_a, k_a, c_a, self.qbar, g.T_w, self.f_lag, g.T_f,
-                     self._out)
+                     g.q2, self._out)
         U = self._out[0]
         self.U_unlimited = U
         flag = 0

@@ -181,7 +181,8 @@ def cmd_tune(args) -> int:
     if b is not None:
         g = b["gains"]
         print(f"best gains ({report['evaluations']} runs, {report['search_wall_s']:.0f} s): "
-              + ", ".join(f"{k} = {g[k]:.4g}" for k in ("C_c", "a", "b", "w1", "w2", "T_w", "T_f"))
+              + ", ".join(f"{k} = {g[k]:.4g}"
+                          for k in ("C_c", "a", "b", "w1", "w2", "T_w", "T_f", "q2"))
               + f"; J = {b['J']:.4f} (true states, {report['tune_duration_s']:g} s of "
               f"{', '.join(report['training_records'])}), zero-dynamics damping ratio >= "
               f"{b['min_damping_ratio']:.3f}")

@@ -39,7 +39,7 @@ ESTIMATOR_HEALTH = "health"
 
 def _mrsmc_gains(g) -> dict:
     return {"C_c": g.C_c, "a": g.a, "b": g.b, "w1": g.w1, "w2": g.w2, "D": g.D,
-            "sharpness": g.sharpness, "T_w": g.T_w, "T_f": g.T_f}
+            "sharpness": g.sharpness, "T_w": g.T_w, "T_f": g.T_f, "q2": g.q2}
 
 
 def _lqg_gains(w: LQGWeights) -> dict:

@@ -326,7 +326,7 @@ def start_values(scenario: Scenario, strategy: str, allow_unstable: bool,
         gains = scenario.gain_values
         out["controller"] = {"C_c": gains.C_c, "a": gains.a, "b": gains.b, "w1": gains.w1,
                              "w2": gains.w2, "D": gains.D, "sharpness": gains.sharpness,
-                             "T_w": gains.T_w, "T_f": gains.T_f,
+                             "T_w": gains.T_w, "T_f": gains.T_f, "q2": gains.q2,
                              "force_limit": scenario.force_limit,
                              "stroke_limit": scenario.stroke_limit,
                              "allow_unstable": allow_unstable,

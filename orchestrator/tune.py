@@ -35,6 +35,12 @@ from .scenario import LATE_WINDOW_S, SETTLING_FRACTION, Scenario, run_scenario, 
 
 #: a gain set whose mean |U| over the last 20 s exceeds this share of its peak holds a static force
 STATIC_FORCE_SHARE = 0.01
+#: the aim (peak and L2 drift, peak floor acceleration below the TMD's on every story and floor)
+#: is pursued with this margin below 1 (the confirmation with the UKF differs by a few 0.1 %)
+#: and this weight on every ratio above 1 - margin
+AIM_MARGIN, AIM_WEIGHT = 0.02, 10.0
+#: Nelder-Mead's first simplex: steps in log a, log |b|, log C_c, w_1, w_2, log T_f, q_2
+SIMPLEX_STEPS = [0.4, 0.4, 0.4, 0.2, 1.0, 0.4, 0.3]
 _DRIFT, _ACC = RESPONSE["interstory_drift"], RESPONSE["abs_acceleration"]
 _STOP = RESPONSE["actuator"].start + 1
 
@@ -123,10 +129,11 @@ def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: 
     def gains_of(theta) -> GainSet:
         if np.array_equal(theta, theta0):
             return start                              # the start set exactly as given
+        lag = start.T_f > 0                           # T_f and q2 are searched only with the lag
         return dataclasses.replace(
             start, a=math.exp(theta[0]), b=math.copysign(math.exp(theta[1]), start.b),
             C_c=math.exp(theta[2]), w1=theta[3], w2=theta[4],
-            T_f=math.exp(theta[5]) if start.T_f > 0 else 0.0)
+            T_f=math.exp(theta[5]) if lag else 0.0, q2=theta[6] if lag else 0.0)
 
     def run_case(g: GainSet, case) -> dict:
         plant, actuator = limited_plant(force_limit, stroke_limit)
@@ -171,9 +178,11 @@ def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: 
             r["min_damping_ratio"] = zeta
             if r["diverged"]:
                 return 50.0
-            J += float(np.mean(0.5 * (np.array(r["peak_amd_over_tmd"])
-                                      + np.array(r["l2_amd_over_tmd"])))
-                       + np.sum(np.maximum(0.0, np.array(r["peak_acc_amd_over_tmd"]) - 1.0)))
+            pk, l2 = np.array(r["peak_amd_over_tmd"]), np.array(r["l2_amd_over_tmd"])
+            acc = np.array(r["peak_acc_amd_over_tmd"])
+            J += float(np.mean(0.5 * (pk + l2)) + 0.5 * np.mean(acc)
+                       + AIM_WEIGHT * np.sum(np.maximum(0.0, np.concatenate([pk, l2, acc])
+                                                        - (1.0 - AIM_MARGIN))))
         J /= len(runs)
         bad = sorted({v for r in runs for v in violations(r, force_limit, stroke_limit, min_damping)
                       if "drift not below" not in v})
@@ -186,8 +195,8 @@ def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: 
         return J
 
     theta0 = np.array([math.log(start.a), math.log(abs(start.b)), math.log(start.C_c), start.w1,
-                       start.w2, math.log(start.T_f) if start.T_f > 0 else 0.0])
-    simplex = theta0 + np.vstack([np.zeros(6), np.diag([0.4, 0.4, 0.4, 0.2, 1.0, 0.4])])
+                       start.w2, math.log(start.T_f) if start.T_f > 0 else 0.0, start.q2])
+    simplex = theta0 + np.vstack([np.zeros(7), np.diag(SIMPLEX_STEPS)])
     t0 = time.perf_counter()
     res = minimize(objective, theta0, method="Nelder-Mead",
                    options={"maxfev": int(max_evaluations), "xatol": 1e-3, "fatol": 1e-4,
@@ -201,9 +210,10 @@ def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: 
               "training_records": [c["name"] for c in cases],
               "start_gains": dataclasses.asdict(start), "evaluations": len(history),
               "search_wall_s": time.perf_counter() - t0,
-              "objective": "mean over records and stories of (peak/peak_TMD + L2/L2_TMD)/2 "
-                           "+ floor-acceleration excess over the TMD's, true states; +10 per "
-                           "violated hard constraint",
+              "objective": "mean over records of: mean over stories of (peak/peak_TMD + "
+                           "L2/L2_TMD)/2 + mean over floors of peak_acc/peak_acc_TMD / 2 + "
+                           f"{AIM_WEIGHT:g} x every such ratio's excess over {1 - AIM_MARGIN:g}; "
+                           "true states; +10 per violated hard constraint",
               "best": best, "scipy_message": str(res.message)}
     reasons = ["no gain set could be evaluated"] if best is None else list(best["violations"])
     if best is not None and not best["admissible"]:
@@ -219,7 +229,13 @@ def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: 
                       custom_gains=GainSet(**best["gains"]), force_limit=force_limit,
                       stroke_limit=stroke_limit)
         kw = {} if fmu_dir is None else {"fmu_dir": fmu_dir}
-        m = run_scenario(sc, ["none", "tmd", "amd"], out_dir / "confirm", progress=progress, **kw)
+        try:
+            m = run_scenario(sc, ["none", "tmd", "amd"], out_dir / "confirm", progress=progress,
+                             **kw)
+        except Exception as exc:                   # the search is kept, the design refused
+            m = None
+            reasons.append(f"confirmation through the FMUs failed: {exc}")
+    if confirm and best is not None and not reasons:
         amd = m["runs"]["amd"]
         t3 = m.get("table3") or []
         outcome = {**amd, "min_damping_ratio": best["min_damping_ratio"],

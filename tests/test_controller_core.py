@@ -15,6 +15,8 @@ def surface_rate(g, ctrl, x, xd, r, rd):
     """dS/dt written out from the plant's right-hand side ``xd``, the reference model and
     the filters' equations (washout T_w, lag T_f: docs/controller.md)."""
     q, dq, ddq = x[2] - g.w1 * r[2], x[6] - g.w1 * r[6], xd[6] - g.w1 * rd[6]
+    q, dq, ddq = q + g.q2 * (x[1] - g.w1 * r[1]), dq + g.q2 * (x[5] - g.w1 * r[5]), \
+        ddq + g.q2 * (xd[5] - g.w1 * rd[5])        # floor 2's weight in the tracked displacement
     h, dh, ddh = q, dq, ddq
     if g.T_w > 0:
         h, dh = q - ctrl.qbar, dq - (q - ctrl.qbar) / g.T_w
@@ -168,13 +170,13 @@ def test_tune_improves_on_failing_start_gains_and_simulates_only_admissible_ones
     """A short search from lagged gains that do not beat the TMD on the window: every gain
     set the search simulates has zero dynamics damped >= 0.05, respects the limits, its
     objective recomputed here from the simulated drifts and accelerations matches, the
-    reported best is the minimum of them, beats the TMD (J < 1) and is recommended exactly
+    reported best is the minimum of them, far below the start, and is recommended exactly
     when every story beats the TMD."""
     import amd_cosim.tune as tune_mod
     from amd_cosim.tune import load_tuned_gains
     from amd_cosim.records import elcentro_peer
     from amd_cosim.scenario import Scenario
-    # tracks 1.05 x the TMD reference: J = 1.058 on the window (measured), zeta >= 0.081
+    # tracks 1.05 x the TMD reference: J = 4.70 on the window (measured), zeta >= 0.081
     start = GainSet(C_c=0.5, a=0.5, b=-0.0625, w1=1.05, w2=1.05, D=4.9, T_w=3.0, T_f=0.1)
     sc = Scenario(record=elcentro_peer(), duration=6.0, custom_gains=start, gains="tuned")
     simulated = []
@@ -195,11 +197,12 @@ def test_tune_improves_on_failing_start_gains_and_simulates_only_admissible_ones
     l2_t = np.sqrt(np.sum(tmd[:, drift] ** 2, axis=0))
     acc_t = np.max(np.abs(tmd[:, acc][:, :3]), axis=0)
 
-    def J(out):     # docs/controller.md: drift ratios plus the floor-acceleration excess
+    def J(out):     # docs/controller.md: drift and acceleration ratios, their excess over 0.98
         d = out["response"][:, drift]
-        j = np.mean((np.max(np.abs(d), axis=0) / peak_t + np.sqrt(np.sum(d ** 2, axis=0)) / l2_t) / 2)
+        pk, l2 = np.max(np.abs(d), axis=0) / peak_t, np.sqrt(np.sum(d ** 2, axis=0)) / l2_t
         a = np.max(np.abs(out["response"][:, acc][:, :3]), axis=0) / acc_t
-        return j + np.sum(np.maximum(0.0, a - 1.0))
+        excess = np.maximum(0.0, np.concatenate([pk, l2, a]) - 0.98)
+        return np.mean((pk + l2) / 2) + 0.5 * np.mean(a) + 10 * np.sum(excess)
 
     model = PlantModel.build(configuration="amd")
     assert len(simulated) >= 15
@@ -209,10 +212,11 @@ def test_tune_improves_on_failing_start_gains_and_simulates_only_admissible_ones
         assert out["steps"] == 6000 and np.max(np.abs(out["U"])) <= 1e6
         assert np.max(np.abs(out["response"][:, 3])) <= 0.7
         js.append(J(out))
-    assert J(simulated[0][1]) > 1.0          # the start gains do not pass on their own
+    # every ratio <= 0.98 would give J <= 0.98 + 0.49: the start gains are far from it
+    assert J(simulated[0][1]) > 3.0
     assert simulated[0][0] == start
     assert report["best"]["J"] == pytest.approx(min(js), rel=1e-12)
-    assert report["best"]["J"] < 0.95
+    assert report["best"]["J"] < 0.4 * J(simulated[0][1])
     r = report["best"]["runs"][0]
     beats = all(v < 1 for v in r["peak_amd_over_tmd"] + r["l2_amd_over_tmd"])
     assert report["verdict"]["recommended"] == beats and not report["verdict"]["confirmed"]

@@ -31,13 +31,14 @@ def free_run(model, gains, x3, n, allow_unstable=False, stop=np.inf):
     A = zero_dynamics_matrix(model, gains)
     z0 = np.zeros(A.shape[0])
     z0[0:3] = [x3 / 3, 2 * x3 / 3, x3]
-    df0 = -x3 / gains.T_w if gains.T_w > 0 else 0.0       # dh/dt at t = 0 (qbar = 0)
+    h0 = x3 + gains.q2 * 2 * x3 / 3                       # the tracked displacement at t = 0
+    df0 = -h0 / gains.T_w if gains.T_w > 0 else 0.0       # dh/dt at t = 0 (qbar = 0)
     if gains.T_f > 0:
-        z0[-1] = ctrl.f_lag = x3                          # df/dt = (h - f)/T_f = 0
+        z0[-1] = ctrl.f_lag = h0                          # df/dt = (h - f)/T_f = 0
         df0 = 0.0
     sim = PlantSimulator(model)
     sim.x[0:3] = z0[0:3]
-    sim.x[3] = -(gains.a / gains.b) * x3                  # e = a f + b x_4 = 0
+    sim.x[3] = -(gains.a / gains.b) * h0                  # e = a f + b x_4 = 0
     sim.x[7] = -(gains.a / gains.b) * df0                 # de/dt = 0
     k3, dt = model.structure.k[2], 0.001
     U = ctrl.compute(sim.x, 1.0, k3, 0.0)
@@ -53,8 +54,10 @@ def free_run(model, gains, x3, n, allow_unstable=False, stop=np.inf):
 
 @pytest.mark.parametrize("gains", [
     PRACTICAL,
-    dataclasses.replace(PRACTICAL, T_f=0.0, T_w=2.0, b=0.6),     # washout only, b > 0: damped
+    dataclasses.replace(PRACTICAL, T_f=0.0, T_w=2.0, b=0.6, q2=0.0),   # washout only, b > 0
     dataclasses.replace(PRACTICAL, T_f=0.03, T_w=0.0),           # lag only
+    dataclasses.replace(PRACTICAL, q2=0.0),                      # floor 3 alone (issue 10's first)
+    dataclasses.replace(PRACTICAL, q2=0.8, T_w=0.0),             # floor 2 the other way, no washout
 ])
 def test_new_zero_dynamics_against_direct_simulation(gains):
     """On the linear frame without excitation, floors 1..3 follow expm(A t) z0 of the
@@ -97,6 +100,27 @@ def test_shipped_gains_modes_and_the_damping_warning():
     assert m[1]["frequency_hz"] == pytest.approx(math.hypot(1, 10) / (2 * math.pi))
     assert m[1]["damping_ratio"] == pytest.approx(1 / math.hypot(1, 10))
     assert m[0] == {"eigenvalue": [-3.0, 0.0], "frequency_hz": 0.0, "damping_ratio": 1.0}
+
+
+def test_a_floor_2_weight_needs_the_lag():
+    """Without the lag, U would need floor 2's acceleration: refused, naming q2."""
+    with pytest.raises(ValueError, match="^q2 = 0.5: .*lag T_f > 0"):
+        dataclasses.replace(PRACTICAL, q2=0.5, T_f=0.0).validate()
+
+
+@pytest.mark.parametrize("record", ["elcentro", "elcentro-s00e"])
+def test_practical_gains_meet_the_aim_on_every_floor_with_true_states(shared_data, record):
+    """100 s, 490 Gal, 1 MN and 0.7 m, true states: peak and L2 drift of every story and the
+    peak absolute acceleration of every floor below the TMD's (a separate TMD simulation)."""
+    from amd_cosim.records import load_record
+    a_g = load_record(record).scaled_to(4.9).on_grid(0.001, 100.0)
+    tmd = simulate(PlantModel.build(configuration="tmd"), a_g[:-1], 0.001)
+    r = _run(a_g, PRACTICAL)["response"]
+    acc = RESPONSE["abs_acceleration"]
+    for metric in (lambda x: np.max(np.abs(x), axis=0), lambda x: np.sqrt(np.sum(x ** 2, axis=0))):
+        assert np.all(metric(r[:, DRIFT]) < metric(tmd[:, DRIFT]))
+    assert np.all(np.max(np.abs(r[:, acc][:, :3]), axis=0)
+                  < np.max(np.abs(tmd[:, acc][:, :3]), axis=0))
 
 
 def test_gains_for_limits():

@@ -84,7 +84,7 @@ PARAMETER_RULES: list[tuple[str, tuple]] = [
     (r"C_c", _R(0.0, 1e3, lo_open=True)),
     (r"a", _R(0.0, 1e3, lo_open=True)),
     (r"b", _R(-1e3, 1e3)),                               # and b != 0 (core)
-    (r"w1|w2", _R(-100.0, 100.0)),
+    (r"w1|w2|q2", _R(-100.0, 100.0)),
     (r"D", _R(0.0, 1e3)),
     (r"sharpness", _R(0.0, 1e6, lo_open=True)),
     (r"force_limit|force_alarm", _R(0.0, 1e9)),          # N, 0: unlimited / off

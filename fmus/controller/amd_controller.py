@@ -43,6 +43,7 @@ _GAINS = (
     ("T_w", "s", "washout time constant of the floor-3 error: x_3 - w1 x_m3 is tracked relative "
                  "to its slowly varying equilibrium (0: none, the paper's surface)"),
     ("T_f", "s", "lag time constant of the floor-3 error in e (0: none, the paper's surface)"),
+    ("q2", "1", "weight of floor 2 in the tracked displacement x_3 - w1 x_m3 + q2 (x_2 - w1 x_m2)"),
 )
 
 
