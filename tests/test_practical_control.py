@@ -315,6 +315,7 @@ def test_readme_practical_runs_beat_the_tmd_without_static_force(tmp_path, fmu_d
     assert m["scenario"]["gains"] == "practical" and not amd["diverged"] and amd["settled"]
     for row in m["table3"]:
         assert row["peak_amd_over_tmd"] < 1.0 and row["l2_amd_over_tmd"] < 1.0
+        assert row["peak_acc_amd_over_tmd"] < 1.0            # every floor (the strict reading)
     assert amd["peak_applied_force_N"] <= 1e6 and amd["peak_stroke_m"] <= 0.7
     assert amd["peak_endstop_force_N"] == 0.0
     assert amd["mean_abs_force_last_20s_N"] < 0.01 * amd["peak_applied_force_N"]
