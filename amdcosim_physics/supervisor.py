@@ -17,12 +17,17 @@ It switches to the safe mode, once, with a reason, when
   (``REASON_STROKE``),
 * |S| (a sliding surface, if the law has one) stays above ``surface_alarm``
   for ``hold_time`` (``REASON_SURFACE``: the surface grows instead of being
-  reached).
+  reached),
+* the actuator's load cell disagrees with the command (``REASON_ACTUATOR``,
+  :class:`ActuatorMonitor`: a lost, stuck or late actuator).
 
 In the safe mode the actuator lets go gradually while it sheds the damper's
 surplus motion: from the switch at t_s,
 
     U(t) = f(t) [U_switch - c_s dx_4/dt],   f = max(0, 1 - (t - t_s)/ramp_time)
+
+(after an actuator fault, ``REASON_ACTUATOR``, over ``actuator_ramp_time``
+and with c_s = 0: a faulty actuator is not asked to brake)
 
 U_switch the last force applied (so U has no step), c_s (``safe_damping``) a
 pure damper between floor 3 and the damper mass, which can only take energy
@@ -45,6 +50,7 @@ import math
 from dataclasses import dataclass
 
 from .parameters import ParameterError
+from .simulation import Actuator
 
 MODE_ACTIVE, MODE_RAMP, MODE_SAFE = 0, 1, 2
 REASON_ESTIMATOR = 1
@@ -53,18 +59,33 @@ REASON_COMMAND = 4
 REASON_FORCE = 8
 REASON_STROKE = 16
 REASON_SURFACE = 32
+REASON_ACTUATOR = 64
 REASON_NAMES = {REASON_ESTIMATOR: "estimator health alarm",
                 REASON_INPUT: "non-finite or out-of-range controller input",
                 REASON_COMMAND: "non-finite control command",
                 REASON_FORCE: "commanded force beyond force_alarm for hold_time",
                 REASON_STROKE: "damper stroke beyond stroke_alarm for hold_time",
-                REASON_SURFACE: "sliding surface beyond surface_alarm for hold_time"}
+                REASON_SURFACE: "sliding surface beyond surface_alarm for hold_time",
+                REASON_ACTUATOR: "actuator force (load cell) differs from the command"}
 
 
 #: alarm thresholds for the paper's AMD (the controller FMU's defaults): about twice the
 #: largest |U| (2.9 MN), |x_4| (1.56 m) and five times the largest |S| (0.38 m/s) of the
 #: fault-free runs over five records at 490 Gal (docs/safety.md)
 PAPER_AMD_ALARMS = {"force_alarm": 8.0e6, "stroke_alarm": 3.0, "surface_alarm": 2.0}
+
+#: the safe mode's release (controller FMU parameters), measured in docs/safety.md: a
+#: braked release over 1 s for the paper's default MRSMC gains, whose damper strokes about
+#: five times as far as the TMD's (released mid-earthquake it must shed that energy), and a
+#: fast release without brake for the practical MRSMC gains (force and stroke limited,
+#: issue 10) and the LQG, which leave the damper near a TMD's motion: there a brake fed by
+#: a faulty estimate hurts
+SAFE_MODE_BRAKED = {"ramp_time": 1.0, "safe_damping_ratio": 1.0}
+SAFE_MODE_RELEASE = {"ramp_time": 0.05, "safe_damping_ratio": 0.0}
+#: MRSMC gain set -> its safe mode (the controller FMU's defaults are the "default" set's)
+SAFE_MODE_FOR_GAINS = {"default": SAFE_MODE_BRAKED, "practical": SAFE_MODE_RELEASE}
+#: the controller FMUs' parameters of the load-cell check, named and valued as the plant's
+LOAD_CELL_PARAMETERS = ("actuator_delay", "actuator_lag", "actuator_force_limit")
 
 
 def describe_reason(bits: int) -> str:
@@ -79,6 +100,7 @@ class SupervisorSettings:
     safe_damping: float = 0.0       # N s/m, c_s of the braking force -c_s dx_4/dt
     hold_time: float = 0.05         # s a force, stroke or surface alarm must persist
     force_limit: float = math.inf   # N, |U| clipped to it always
+    actuator_ramp_time: float = 0.05  # s, the ramp after an actuator fault (no brake)
     force_alarm: float = math.inf   # N
     stroke_alarm: float = math.inf  # m
     surface_alarm: float = math.inf  # unit of the law's surface (m/s for the MRSMC)
@@ -87,7 +109,7 @@ class SupervisorSettings:
         if not (math.isfinite(self.safe_damping) and self.safe_damping >= 0):
             raise ParameterError(f"safe_damping = {self.safe_damping!r}: must be a finite "
                                  "number >= 0 (N s/m)")
-        for name in ("ramp_time", "hold_time"):
+        for name in ("ramp_time", "hold_time", "actuator_ramp_time"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0 <= v <= 60):
                 raise ParameterError(f"{name} = {v!r}: must be a finite number of seconds "
@@ -113,6 +135,8 @@ class SafetySupervisor:
         self.detail = ""
         self.switched_at: float | None = None
         self._U_switch = 0.0
+        self.ramp_in_use = self.settings.ramp_time      # s, the ramp of this switch
+        self.brake_in_use = self.settings.safe_damping  # N s/m, its brake (0: none)
         self.U = 0.0
         self._over = [0.0, 0.0, 0.0]      # time spent beyond force, stroke, surface alarms
         self._pending = 0
@@ -156,7 +180,11 @@ class SafetySupervisor:
                     self._over[j] = 0.0
             self._pending = 0
             if reason:
-                self.mode = MODE_RAMP if s.ramp_time > 0 else MODE_SAFE
+                if reason & REASON_ACTUATOR:
+                    self.ramp_in_use, self.brake_in_use = s.actuator_ramp_time, 0.0
+                else:
+                    self.ramp_in_use, self.brake_in_use = s.ramp_time, s.safe_damping
+                self.mode = MODE_RAMP if self.ramp_in_use > 0 else MODE_SAFE
                 self.reason = reason
                 self.detail = detail
                 self.switched_at = t
@@ -166,12 +194,12 @@ class SafetySupervisor:
                 return self.U
         if self.mode == MODE_RAMP:
             elapsed = t - self.switched_at
-            frac = 1.0 - elapsed / s.ramp_time if s.ramp_time > 0 else 0.0
+            frac = 1.0 - elapsed / self.ramp_in_use if self.ramp_in_use > 0 else 0.0
             if frac <= 0.0:
                 self.mode = MODE_SAFE
                 self.U = 0.0
             else:
-                brake = -s.safe_damping * stroke_rate if math.isfinite(stroke_rate) else 0.0
+                brake = -self.brake_in_use * stroke_rate if math.isfinite(stroke_rate) else 0.0
                 self.U = self.limit(frac * (self._U_switch + brake))
             return self.U
         self.U = 0.0
@@ -183,3 +211,62 @@ class SafetySupervisor:
             return 0.0
         lim = self.settings.force_limit
         return max(-lim, min(lim, U))
+
+
+#: the load-cell check's tolerance: an alarm when |F_measured - F_expected| exceeds
+#: LOAD_CELL_TOLERANCE + LOAD_CELL_FRACTION |F_expected| for hold_time (docs/safety.md)
+LOAD_CELL_TOLERANCE = 1.0e5      # N, about 3 % of the 3 MN actuator
+LOAD_CELL_FRACTION = 0.1
+LOAD_CELL_HOLD_TIME = 0.02       # s
+
+
+class ActuatorMonitor:
+    """The actuator check of a real AMD: its load cell against the command.
+
+    Each step the controller tells :meth:`command` the U it sends; an :class:`Actuator`
+    with the configured delay, lag and force limit (the plant's, issue 10) turns it into
+    the force the actuator should apply over the next step. :meth:`check` compares that
+    with the load cell's reading of the force that did act (the plant's
+    ``actuator_force``) and returns a reason text once the error has stayed above
+
+        tolerance + fraction |F_expected|
+
+    for ``hold_time``: a lost actuator (F = 0), a stuck one (F constant while U moves),
+    one later than configured (the error grows with dU/dt). A non-finite reading counts
+    as an error. With a healthy actuator and the plant's actuator settings the error is
+    0 to rounding; the tolerance is for a real load cell's error and the master's
+    one-step shift in a Jacobi scheme (dU over one step, kN). No allocation per step.
+    """
+
+    def __init__(self, delay: float = 0.0, lag: float = 0.0, force_limit: float = math.inf,
+                 tolerance: float = LOAD_CELL_TOLERANCE, fraction: float = LOAD_CELL_FRACTION,
+                 hold_time: float = LOAD_CELL_HOLD_TIME):
+        if not (math.isfinite(tolerance) and tolerance > 0):
+            raise ParameterError(f"load-cell tolerance = {tolerance!r}: must be a finite "
+                                 "number > 0 (N)")
+        if not (math.isfinite(fraction) and fraction >= 0):
+            raise ParameterError(f"load-cell fraction = {fraction!r}: must be a finite "
+                                 "number >= 0")
+        self._model = Actuator(force_limit=force_limit, lag=lag, delay=delay)
+        self.tolerance, self.fraction, self.hold_time = tolerance, fraction, hold_time
+        self.expected = 0.0          # N, the force the last command should give
+        self.error = 0.0             # N, |measured - expected| of the last check
+        self._over = 0.0
+
+    def check(self, measured: float, dt: float) -> str | None:
+        """The load cell's reading of the force over the last step; a reason or None."""
+        expected = self.expected
+        error = abs(measured - expected)
+        self.error = error
+        if error <= self.tolerance + self.fraction * abs(expected):   # NaN: not <=
+            self._over = 0.0
+            return None
+        self._over += dt
+        if self._over < self.hold_time - 1e-12:
+            return None
+        return (f"load cell {measured:.4g} N against {expected:.4g} N expected for "
+                f"{self._over:.3g} s")
+
+    def command(self, U: float, dt: float) -> None:
+        """The command sent for the next step."""
+        self.expected = self._model.apply(U, dt)

@@ -84,7 +84,9 @@ def _stage(src: FmuSource, staging: Path) -> tuple[Path, list[Path]]:
     shutil.copy2(root / "common" / "amd_fmi.py", fmi)
     guard = staging / f"{src.module}_guard.py"
     shutil.copy2(root / "common" / "amd_guard.py", guard)
-    extra = [fmi, guard]
+    ports = staging / f"{src.module}_ports.py"        # the controllers' shared ports
+    shutil.copy2(root / "common" / "amd_controller_ports.py", ports)
+    extra = [fmi, guard, ports]
     if src.physics:
         physics = staging / src.physics_package
         shutil.copytree(Path(amdcosim_physics.__file__).parent, physics,

@@ -4,7 +4,8 @@ A controller is an FMI 2.0 co-simulation FMU with one output ``U`` (N) and
 inputs taken by name from what the system offers (docs/controllers.md):
 
 * the plant's measured accelerations ``measured_acceleration_1..3``,
-  ``measured_damper_acceleration`` (m/s2);
+  ``measured_damper_acceleration`` (m/s2) and the actuator's load cell
+  ``actuator_force`` (N, the force applied over the last step);
 * ``a_g`` (m/s2), the ground acceleration;
 * the estimator's outputs ``est_*`` (their units as the estimator declares
   them) and its integer ``health`` flag.
@@ -32,7 +33,7 @@ from .fmi_host import SystemStructureError
 
 #: the plant outputs a controller may take (the estimator's are read from its FMU)
 PLANT_OFFERS = ("measured_acceleration_1", "measured_acceleration_2", "measured_acceleration_3",
-                "measured_damper_acceleration")
+                "measured_damper_acceleration", "actuator_force")
 ESTIMATOR_PREFIX = "est_"
 ESTIMATOR_HEALTH = "health"
 
@@ -77,8 +78,9 @@ CONTROLLERS = {
     "lqg": ControllerSpec(
         "lqg", "LQGController", "lqg", "lqg", "amd_lqg", {"default": _lqg_gains(LQGWeights())},
         "LQG (H2) acceleration feedback: LQR on the linearised frame, steady-state Kalman filter",
-        record=("U", "U_unlimited", "estimated_damper_stroke"),
-        final=("saturated_steps", "refused_measurements"), noise_parameter="noise_rms"),
+        record=("U", "U_unlimited", "estimated_damper_stroke", "safe_mode"),
+        final=("saturated_steps", "refused_measurements", "safe_mode", "safe_mode_at",
+               "safe_mode_reason"), noise_parameter="noise_rms"),
 }
 DEFAULT_CONTROLLER = "mrsmc"
 

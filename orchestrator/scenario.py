@@ -11,6 +11,7 @@ import numpy as np
 
 from amdcosim_physics import (GAIN_SETS, MRSMC, GainSet, PlantModel, UnstableGainsError,
                               gains_for_limits, paper_structure)
+from amdcosim_physics.supervisor import LOAD_CELL_PARAMETERS, SAFE_MODE_FOR_GAINS
 
 from . import build, interrupt
 from .fmi_host import Component, SystemStructureError
@@ -322,9 +323,12 @@ def start_values(scenario: Scenario, strategy: str, allow_unstable: bool,
            "ground_motion": {**base.get("ground_motion", {}), "pga": scenario.pga,
                              **scenario.sets.get("ground_motion", {})},
            }
+    # the load-cell check assumes the plant's actuator (delay, lag, force limit)
+    load_cell = {k: out["plant"][k] for k in LOAD_CELL_PARAMETERS if k in out["plant"]}
     if uses_mrsmc(wiring):
         gains = scenario.gain_values
-        out["controller"] = {"C_c": gains.C_c, "a": gains.a, "b": gains.b, "w1": gains.w1,
+        out["controller"] = {**load_cell, **SAFE_MODE_FOR_GAINS.get(scenario.gain_name, {}),
+                             "C_c": gains.C_c, "a": gains.a, "b": gains.b, "w1": gains.w1,
                              "w2": gains.w2, "D": gains.D, "sharpness": gains.sharpness,
                              "T_w": gains.T_w, "T_f": gains.T_f, "q2": gains.q2,
                              "force_limit": scenario.force_limit,
@@ -334,7 +338,8 @@ def start_values(scenario: Scenario, strategy: str, allow_unstable: bool,
                              "supervise": not allow_unstable,
                              **scenario.sets.get("controller", {})}
     else:
-        out["controller"] = controller_start_values(scenario, wiring)
+        out["controller"] = {**{k: v for k, v in load_cell.items() if k in wiring.parameters},
+                             **controller_start_values(scenario, wiring)}
     return out
 
 

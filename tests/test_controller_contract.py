@@ -152,16 +152,19 @@ def test_wiring_by_name_reproduces_the_ssd_for_the_mrsmc(fmu_dir):
     assert set(by_name.connections) == set(ssd.connections)
     assert [i for i, _ in by_name.instances] == [i for i, _ in ssd.instances]
     lqg = system_for("amd", controller=resolve("lqg", fmus))
-    assert [i for i, _ in lqg.instances] == ["plant", "controller"]
-    assert sorted(lqg.connections) == sorted(
-        [("controller.U", "plant.U")] + [(f"plant.{n}", f"controller.{n}") for n in (
+    # the LQG takes the estimator's health alarm (its safe mode, issue 11): the estimator joins
+    assert [i for i, _ in lqg.instances] == ["plant", "estimator", "controller"]
+    assert sorted(c for c in lqg.connections if c[1].startswith("controller.")) == sorted(
+        [("estimator.health_alarm", "controller.health_alarm")]
+        + [(f"plant.{n}", f"controller.{n}") for n in (
             "measured_acceleration_1", "measured_acceleration_2", "measured_acceleration_3",
-            "measured_damper_acceleration")])
+            "measured_damper_acceleration", "actuator_force")])
+    assert ("controller.U", "plant.U") in lqg.connections
     assert set(CONTROLLERS) >= {"mrsmc", "lqg"}
 
 
 def test_export_ssp_writes_the_system_with_the_chosen_controller(tmp_path, fmu_dir, third_party):
-    for choice, fmu_file, estimator in (("lqg", "lqg.fmu", False),
+    for choice, fmu_file, estimator in (("lqg", "lqg.fmu", True),
                                         (str(third_party["velocity"]), "VelocityFeedback.fmu", True)):
         out = tmp_path / f"{Path(fmu_file).stem}.ssp"
         p = run("export-ssp", "--controller", choice, "--out", str(out), "--fmus", str(fmu_dir))
@@ -211,8 +214,9 @@ def test_readme_export_ssp_with_the_lqg(tmp_path, fmu_dir):
                        env={**os.environ, "PATH": f"{Path(EXE).parent}:{os.environ['PATH']}"})
     assert p.returncode == 0, p.stderr
     with zipfile.ZipFile(work / "build" / "amd_system_lqg.ssp") as z:
-        assert sorted(z.namelist()) == ["SystemStructure.ssd", "resources/ground_motion.fmu",
-                                        "resources/lqg.fmu", "resources/plant.fmu"]
+        assert sorted(z.namelist()) == ["SystemStructure.ssd", "resources/estimator.fmu",
+                                        "resources/ground_motion.fmu", "resources/lqg.fmu",
+                                        "resources/plant.fmu"]
 
 
 @pytest.mark.paper

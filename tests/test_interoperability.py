@@ -47,7 +47,8 @@ EXPECTED_CONNECTIONS = (
         "est_velocity_3", "est_damper_velocity", "est_hysteretic_state_3", "est_k_3", "est_alpha")]
     + [("controller.U", "plant.U"), ("plant.actuator_force", "estimator.U")]   # the applied U
     + [("ground_motion.a_g", f"{c}.a_g") for c in ("plant", "estimator", "controller")]
-    + [("estimator.health_alarm", "controller.health_alarm")])     # the safe mode (issue 11)
+    + [("estimator.health_alarm", "controller.health_alarm"),      # the safe mode (issue 11)
+       ("plant.actuator_force", "controller.actuator_force")])      # and its load cell
 
 
 def test_the_ssd_is_valid_and_drives_the_wiring(fmu_dir):
@@ -64,7 +65,7 @@ def test_the_ssd_is_valid_and_drives_the_wiring(fmu_dir):
     assert fed.external == {f"{c}.a_g": "a_g" for c in ("plant", "estimator", "controller")}
     oracle = system_for("amd-oracle", desc)
     assert sorted(oracle.connections) == sorted(
-        [("controller.U", "plant.U")]
+        [("controller.U", "plant.U"), ("plant.actuator_force", "controller.actuator_force")]
         + [(f"plant.{n}", f"controller.est_{n}") for n in (
             "displacement_2", "displacement_3", "damper_stroke", "velocity_2", "velocity_3",
             "damper_velocity", "hysteretic_state_3")])

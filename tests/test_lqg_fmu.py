@@ -19,16 +19,20 @@ def fmus_of(fmu_dir):
 
 def test_the_lqg_loop_through_fmus_equals_the_loop_on_the_cores(fmu_dir, elcentro_490):
     """Plant and LQG FMUs under the master = plant and LQG cores in-process, bit for bit,
-    with the noisy accelerometers and both limits active."""
+    with the noisy accelerometers and both limits active (the safe mode never switching)."""
     n = 4000
+    # the UKF beside it does not model the end-stops that a 5 cm stroke limit makes the damper
+    # hit: its health alarm fires at 1.7 s (measured), so the safe mode acts on the LQG's own
+    # checks and the load cell only here
     sc = Scenario(record=elcentro_peer(), duration=n * 0.001, noise_rms=0.05, controller="lqg",
-                  force_limit=3e5, stroke_limit=0.05)
+                  force_limit=3e5, stroke_limit=0.05, sets={"controller": {"use_health": "false"}})
     a_g = elcentro_490[: n + 1]
     fmus = fmus_of(fmu_dir)
     wiring = resolve("lqg", fmus)
     res = run_strategy(fmus, sc, "amd", a_g, {"k_3": 6.165e7, "alpha": 0.5}, progress=False,
                        wiring=wiring)
-    assert "estimator" not in res.data
+    # the estimator runs beside it for its health alarm (the safe mode, issue 11), no switch
+    assert "estimator" in res.data and np.all(res["controller.safe_mode"] == 0)
     model = PlantModel.build(configuration="amd")
     # the limits are physical in the plant too (issue 10): end-stops at the stroke limit
     plant = model._replace(damper=dataclasses.replace(model.damper, stroke_max=0.05))

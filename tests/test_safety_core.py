@@ -6,13 +6,15 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from amdcosim_physics import (HealthMonitor, HealthSettings, ParameterError, SafetySupervisor,
-                              SupervisorSettings)
+from amdcosim_physics import (Actuator, HealthMonitor, HealthSettings, ParameterError,
+                              SafetySupervisor, SupervisorSettings)
 from amdcosim_physics.health import (ALARM_COVARIANCE, ALARM_NIS, ALARM_NO_DATA,
                                      ALARM_NON_FINITE, ALARM_OUT_OF_BOUNDS, chi2_upper_quantile)
-from amdcosim_physics.supervisor import (MODE_ACTIVE, MODE_RAMP, MODE_SAFE, REASON_COMMAND,
-                                         REASON_ESTIMATOR, REASON_FORCE, REASON_INPUT,
-                                         REASON_STROKE, REASON_SURFACE)
+from amdcosim_physics.supervisor import (LOAD_CELL_FRACTION, LOAD_CELL_HOLD_TIME,
+                                         LOAD_CELL_TOLERANCE, MODE_ACTIVE, MODE_RAMP, MODE_SAFE,
+                                         REASON_ACTUATOR, REASON_COMMAND, REASON_ESTIMATOR,
+                                         REASON_FORCE, REASON_INPUT, REASON_STROKE,
+                                         REASON_SURFACE, ActuatorMonitor)
 
 X0 = np.zeros(11)
 P0 = np.eye(18) * 1e-6
@@ -158,3 +160,82 @@ def test_zero_nominal_parameter_found_by_the_fuzz_suite():
     bad = nominal.copy()
     bad[5] = math.nan
     assert mon.update(6.0, 6, False, False, X0, P0, bad) & ALARM_NON_FINITE
+
+
+# -- the actuator's load cell (ActuatorMonitor) ------------------------------------------
+DT = 1e-3
+
+
+def _load_cell_run(measure, command, n, **kw):
+    """Steps of the check: ``command(k)`` the U sent at step k, ``measure(k, history)`` the
+    load cell's reading of the force that acted over step k; the first alarm step or None."""
+    mon = ActuatorMonitor(**kw)
+    sent = []
+    for k in range(n):
+        detail = mon.check(measure(k, sent), DT)
+        if detail is not None:
+            return k, detail, mon
+        U = command(k)
+        sent.append(U)
+        mon.command(U, DT)
+    return None, None, mon
+
+
+def _sine(amplitude=1e6, f=1.0):
+    return lambda k: amplitude * math.sin(2 * math.pi * f * k * DT)
+
+
+def test_load_cell_healthy_actuator_with_delay_and_lag_never_alarms():
+    """The plant's own actuator model (delay 5 ms, lag 20 ms, limit 0.8 MN) as the load
+    cell: the check's copy of it predicts the force to rounding."""
+    plant = Actuator(force_limit=8e5, lag=0.02, delay=0.005)
+    applied = []
+
+    def measure(k, sent):
+        if k == 0:
+            return 0.0
+        applied.append(plant.apply(sent[k - 1], DT))
+        return applied[-1]
+    k, _, mon = _load_cell_run(measure, _sine(), 3000, delay=0.005, lag=0.02, force_limit=8e5)
+    assert k is None and mon.error < 1e-6
+    assert max(abs(a) for a in applied) == pytest.approx(8e5)       # the limit acted
+
+
+def test_load_cell_detects_loss_stuck_and_delay_after_its_hold_time():
+    hold = round(LOAD_CELL_HOLD_TIME / DT)
+    # lost from step 100: |error| = |U| > 0.1 MN + 0.1 |U| as soon as |U| > 0.111 MN
+    U = _sine()
+    k, detail, _ = _load_cell_run(lambda k, s: s[-1] if 0 < k < 100 else 0.0, U, 2000)
+    first_over = next(j for j in range(100, 2000)
+                      if abs(U(j - 1)) > LOAD_CELL_TOLERANCE / (1 - LOAD_CELL_FRACTION))
+    assert k == first_over + hold - 1 and "expected" in detail
+    # stuck at 0.5 MN from step 300 (the command at that time is 0.95 MN)
+    k, _, _ = _load_cell_run(lambda k, s: s[-1] if 0 < k < 300 else (5e5 if k else 0.0), U, 2000)
+    assert k == 300 + hold - 1
+    # 50 ms late: |U(t - d) - U(t)| up to 2 sin(pi f d) A = 0.31 MN at 1 Hz, 1 MN
+    late = round(0.05 / DT)
+    k, _, _ = _load_cell_run(lambda k, s: s[k - 1 - late] if k > late else 0.0, U, 2000)
+    assert k is not None and k < 600
+    # one step late (a Jacobi master's shift): 2 sin(pi f dt) A = 6 kN, never
+    k, _, _ = _load_cell_run(lambda k, s: s[k - 2] if k > 1 else 0.0, U, 3000)
+    assert k is None
+    # a non-finite reading counts as an error
+    k, _, _ = _load_cell_run(lambda k, s: math.nan, U, 100)
+    assert k == hold - 1
+
+
+def test_actuator_fault_releases_fast_without_brake():
+    """After REASON_ACTUATOR: U(t) = U_switch (1 - (t - t_s) / actuator_ramp_time), no brake
+    (a faulty actuator is not asked to brake), whatever ramp_time and safe_damping say."""
+    s = SafetySupervisor(SupervisorSettings(ramp_time=1.0, safe_damping=1e6,
+                                            actuator_ramp_time=0.01))
+    assert s.apply(0.001, DT, 2e5) == 2e5
+    s.flag(REASON_ACTUATOR, "load cell")
+    out = [s.apply((k + 2) * DT, DT, 3e5, stroke_rate=0.5) for k in range(12)]
+    assert s.reason == REASON_ACTUATOR and s.switched_at == pytest.approx(0.002)
+    for k, U in enumerate(out[:10]):
+        assert U == pytest.approx(2e5 * (1 - k * DT / 0.01), abs=1e-6)
+    assert out[10:] == [0.0, 0.0] and s.mode == MODE_SAFE
+    s.reset()
+    s.flag(REASON_INPUT, "x")
+    assert s.apply(0.001, DT, 0.0) == 0.0 and s.ramp_in_use == 1.0 and s.brake_in_use == 1e6

@@ -11,6 +11,9 @@ import math
 import numpy as np
 import pytest
 
+from amdcosim_physics.supervisor import SAFE_MODE_FOR_GAINS, SAFE_MODE_RELEASE
+
+from amd_cosim.controllers import resolve
 from amd_cosim.records import elcentro_peer, elcentro_s00e
 from amd_cosim.scenario import Scenario, run_strategy, safety_metrics, plant_summary
 
@@ -24,11 +27,14 @@ def loop(fmu_dir):
     fmus = build.ensure_built(fmu_dir)
     truth = plant_summary(fmus["plant"], {})["parameters"]
 
-    def run(strategy="amd", faults=(), sets=None, record=None, duration=DURATION, **kw):
+    def run(strategy="amd", faults=(), sets=None, record=None, duration=DURATION,
+            controller="mrsmc", **kw):
         sc = Scenario(record=record or elcentro_peer(), duration=duration,
                       force_limit=kw.pop("force_limit", FORCE_LIMIT), faults=list(faults),
-                      sets=sets or {}, **kw)
-        res = run_strategy(fmus, sc, strategy, sc.ground_acceleration(), truth, progress=False)
+                      sets=sets or {}, controller=controller, **kw)
+        wiring = resolve(controller, fmus) if controller != "mrsmc" else None
+        res = run_strategy(fmus, sc, strategy, sc.ground_acceleration(), truth, progress=False,
+                           wiring=wiring)
         drift = np.column_stack([res[f"plant.interstory_drift_{i}"] for i in (1, 2, 3)])
         out = {"peak_drift": np.max(np.abs(drift), axis=0), "res": res}
         if strategy == "amd":
@@ -39,33 +45,28 @@ def loop(fmu_dir):
     return run
 
 
-# fault spec, fault start (s), the detection path expected
-_ISSUE10 = pytest.mark.xfail(strict=False, reason=(
-    "measured <= 1.05 before the merge of issue 10 (practical MRSMC with washout and lag, "
-    "physical actuator, the estimator told the applied force); after it story 3 reaches "
-    "1.08-1.13 (drift, gain, noise, dropout), story 1 1.15 (actuator delay), and a lost "
-    "actuator is no longer seen by the estimator: the safe mode needs re-tuning for the "
-    "new controller (docs/safety.md, Not done)"))
+# fault spec, fault start (s), the detection path expected (in safe_mode_reason)
 FAULTS = [
-    pytest.param("sensor3:stuck=0@2s", 2.0),
-    pytest.param("sensor3:bias=0.5@2s", 2.0),
-    pytest.param("sensor2:drift=2@2s", 2.0, marks=_ISSUE10),
-    pytest.param("sensor1:gain=0.5@2s", 2.0, marks=_ISSUE10),
-    pytest.param("sensor3:noise=0.5@2s", 2.0, marks=_ISSUE10),
-    pytest.param("sensor3:dropout@2s", 2.0, marks=_ISSUE10),
-    pytest.param("actuator:loss=1@2s", 2.0, marks=_ISSUE10),
-    pytest.param("actuator:stuck=5e5@2s", 2.0),
-    pytest.param("actuator:delay=0.05@2s", 2.0, marks=_ISSUE10),
+    ("sensor3:stuck=0@2s", 2.0, "estimator"),
+    ("sensor3:bias=0.5@2s", 2.0, "estimator"),
+    ("sensor2:drift=2@2s", 2.0, "estimator"),
+    ("sensor1:gain=0.5@2s", 2.0, "estimator"),
+    ("sensor3:noise=0.5@2s", 2.0, "estimator"),
+    ("sensor3:dropout@2s", 2.0, "estimator"),
+    ("actuator:loss=1@2s", 2.0, "load cell"),
+    ("actuator:stuck=5e5@2s", 2.0, "load cell"),
+    ("actuator:delay=0.05@2s", 2.0, "load cell"),
 ]
 
 
-@pytest.mark.parametrize("spec, start", FAULTS, ids=[f.values[0] for f in FAULTS])
-def test_fault_detected_safe_mode_and_no_worse_than_tmd(loop, spec, start):
+@pytest.mark.parametrize("spec, start, path", FAULTS, ids=[f[0] for f in FAULTS])
+def test_fault_detected_safe_mode_and_no_worse_than_tmd(loop, spec, start, path):
     r = loop(faults=[spec])
     target = spec.split(":")[0]
     assert r["faults_acted"] == [target]
     assert r["safe_mode"], f"{spec}: no safe mode"
-    assert start <= r["safe_mode_at_s"] < start + 1.5, r
+    assert start <= r["safe_mode_at_s"] < start + 0.5, r
+    assert path in r["safe_mode_reason"], r["safe_mode_reason"]
     assert r["peak_force"] <= FORCE_LIMIT * (1 + 1e-12)
     ratio = r["peak_drift"] / loop.tmd
     print(f"{spec}: drift/TMD {np.round(ratio, 3)}, switch at {r['safe_mode_at_s']} s "
@@ -77,7 +78,35 @@ def test_fault_detected_safe_mode_and_no_worse_than_tmd(loop, spec, start):
     assert np.all(mode[k:] > 0), "the safe mode is latched"
     U = r["res"]["controller.U"]
     t = r["res"].time
-    assert np.all(U[t >= r["safe_mode_at_s"] + 1.0 + 1e-9] == 0.0), "U = 0 after the ramp"
+    ramp = SAFE_MODE_FOR_GAINS["practical"]["ramp_time"]      # the gains of a 3 MN actuator
+    assert np.all(U[t >= r["safe_mode_at_s"] + ramp + 1e-9] == 0.0), "U = 0 after the ramp"
+
+
+LQG_FAULTS = [("sensor3:stuck=0@2s", "estimator"), ("sensor3:dropout@2s", "input"),
+              ("actuator:loss=1@2s", "load cell"), ("actuator:delay=0.05@2s", "load cell")]
+
+
+@pytest.mark.parametrize("spec, path", LQG_FAULTS, ids=[f[0] for f in LQG_FAULTS])
+def test_lqg_fault_detected_safe_mode_and_no_worse_than_tmd(loop, spec, path):
+    """The LQG FMU under the same health input, load cell and safe mode as the MRSMC."""
+    r = loop(faults=[spec], controller="lqg")
+    assert r["faults_acted"] == [spec.split(":")[0]]
+    assert r["safe_mode"] and 2.0 <= r["safe_mode_at_s"] < 2.5, r
+    assert path in r["safe_mode_reason"], r["safe_mode_reason"]
+    assert r["peak_force"] <= FORCE_LIMIT * (1 + 1e-12)
+    ratio = r["peak_drift"] / loop.tmd
+    print(f"lqg {spec}: drift/TMD {np.round(ratio, 3)}, switch at {r['safe_mode_at_s']} s")
+    assert np.all(ratio <= 1.05), f"{spec}: drift / TMD = {ratio}"
+    U, t = r["res"]["controller.U"], r["res"].time
+    ramp = SAFE_MODE_RELEASE["ramp_time"]
+    assert np.all(U[t >= r["safe_mode_at_s"] + ramp + 1e-9] == 0.0), "U = 0 after the ramp"
+
+
+def test_lqg_fault_free_never_switches(loop):
+    r = loop(controller="lqg")
+    assert r["faults_acted"] == [] and r["health_alarm_at_s"] is None
+    assert not r["safe_mode"] and np.all(r["res"]["controller.safe_mode"] == 0)
+    assert np.all(r["peak_drift"] < loop.tmd)          # the LQG still beats the TMD
 
 
 def test_noise_ten_times_the_filters_assumption(loop):

@@ -9,7 +9,7 @@ from amd_cosim.fmi_host import Component, FmiCallError
 
 STATE_INPUTS = ["est_displacement_2", "est_displacement_3", "est_damper_stroke", "est_velocity_2",
                 "est_velocity_3", "est_damper_velocity", "est_hysteretic_state_3", "est_k_3",
-                "est_alpha", "a_g", "health_alarm", "safe_mode_reset"]
+                "est_alpha", "a_g", "health_alarm", "safe_mode_reset", "actuator_force"]
 CTRL_OUT = ["U", "sliding_surface", "tracking_error", "reference_displacement_3",
             "reference_stroke", "U_unlimited", "safe_mode", "safe_mode_at"]
 
@@ -39,6 +39,7 @@ def test_controller_bad_input_held_logged_safe_mode(fmu_dir, j, value):
         inp[9] = rng.normal(0, 2.0)
         if 100 <= k < 110:
             inp[j] = value
+        inp[12] = out[0]                         # a healthy actuator's load cell
         c.set_inputs()
         c.do_step(k * 1e-3, 1e-3)               # never discarded: documented hold
         c.read_outputs()
@@ -56,6 +57,7 @@ def test_controller_huge_estimates_force_limit_and_reset(fmu_dir):
     _nominal(inp)
     inp[3] = 49.0                                # a finite, admissible but absurd velocity
     for k in range(100):
+        inp[12] = out[0]
         c.set_inputs()
         c.do_step(k * 1e-3, 1e-3)
         c.read_outputs()
@@ -64,6 +66,7 @@ def test_controller_huge_estimates_force_limit_and_reset(fmu_dir):
     assert any("commanded force beyond force_alarm" in line for line in c.log)
     inp[3] = 0.0
     inp[11] = 1.0                                # the master's reset
+    inp[12] = out[0]
     c.set_inputs()
     c.do_step(0.1, 1e-3)
     c.read_outputs()

@@ -23,6 +23,8 @@ from amd_controller_fmi import (CALCULATED, INPUT, OUTPUT, PARAMETER, actuator_l
                                 declare_actuator_limits, declare_model_parameters, import_core,
                                 model_from_parameters)
 from amd_controller_guard import InputGuard, check_parameters
+from amd_controller_ports import (SafeMode, count_saturation, declare_limit_ports,
+                                  declare_safety_ports)
 
 core = import_core(Path(__file__).parent, "amd_controller_physics")
 
@@ -53,7 +55,7 @@ class AmdController(Fmi2Slave):
     description = ("Model-reference sliding-mode controller (MRSMC) of the active mass damper; "
                    "reference model: the structure with the passive TMD")
     state_attributes = ("_ctrl", "_out", "_x", "saturation", "saturated_steps", "_derived",
-                        "_supervisor", "_valid", "safe_mode", "safe_mode_reason", "_safe_at",
+                        "_safe", "_valid", "safe_mode", "safe_mode_reason", "safe_mode_at",
                         "_input_logged")
 
     def __init__(self, **kwargs):
@@ -78,50 +80,10 @@ class AmdController(Fmi2Slave):
         self.port("est_alpha", INPUT, unit="1", start=float(core.paper_structure().alpha[0]),
                   description="estimate of alpha")
         self.port("a_g", INPUT, unit="m/s2", start=0.0, description="ground acceleration a_g")
-        # the safe-mode supervisor (the core's supervisor module; docs/safety.md)
-        self.port("health_alarm", INPUT, unit="1", start=0.0,
-                  description="the estimator's health_alarm: above 0.5 the controller goes to "
-                              "its safe mode")
-        self.port("safe_mode_reset", INPUT, unit="1", start=0.0,
-                  description="above 0.5: leave the (latched) safe mode and resume control")
-        sv = core.SupervisorSettings()
-        alarms = core.supervisor.PAPER_AMD_ALARMS
-        for name, unit, value, text in (
-                ("ramp_time", "s", sv.ramp_time, "in the safe mode U = f (U_switch - c_s dx_4/dt), "
-                                                 "f falling linearly from 1 to 0 over this time; "
-                                                 "then U = 0 (the passive TMD)"),
-                ("safe_damping_ratio", "1", 1.0, "c_s = 2 safe_damping_ratio sqrt(k_a m_a): "
-                                                 "the brake on the damper during the ramp"),
-                ("hold_time", "s", sv.hold_time, "time a force, stroke or surface alarm must "
-                                                 "persist before the safe mode"),
-                ("force_alarm", "N", alarms["force_alarm"], "|U| (before limits) beyond this "
-                                                            "for hold_time: safe mode (0: off)"),
-                ("stroke_alarm", "m", alarms["stroke_alarm"], "|estimated x_4| beyond this for "
-                                                              "hold_time: safe mode (0: off)"),
-                ("surface_alarm", "m/s", alarms["surface_alarm"], "|S| beyond this for hold_time: "
-                                                                  "safe mode (a growing sliding "
-                                                                  "surface; 0: off)")):
-            self.port(name, PARAMETER, unit=unit, start=float(value), description=text)
-        self.port("supervise", PARAMETER, bool, start=True,
-                  description="false: no safe mode, U is the law's within force_limit (to "
-                              "watch an unstable law diverge; experts)")
-        self.port("use_health", PARAMETER, bool, start=True,
-                  description="act on the health_alarm input (false: the supervisor's own "
-                              "checks only)")
-        self.safe_mode = 0
-        self.port("safe_mode", OUTPUT, int, start=0, depends_on=(),
-                  description="0 active control, 1 ramping U to 0, 2 safe mode (U = 0, the "
-                              "passive TMD); latched until safe_mode_reset")
-        self.safe_mode_reason = 0
-        self.port("safe_mode_reason", OUTPUT, int, start=0, depends_on=(),
-                  description="why the safe mode was entered: bits 1 estimator health alarm, "
-                              "2 refused input, 4 non-finite command, 8 force, 16 stroke, "
-                              "32 sliding surface")
-        self._safe_at = -1.0
-        self.port("safe_mode_at", OUTPUT, unit="s", start=-1.0, depends_on=(),
-                  getter=lambda: self._safe_at,
-                  description="time the safe mode was entered (-1: not entered)")
-        self._supervisor = None
+        # the safe mode (the core's supervisor module; docs/safety.md)
+        declare_safety_ports(self, core, surface=True, stroke_source="estimated ",
+                             release=core.supervisor.SAFE_MODE_FOR_GAINS["default"])
+        self._safe = None
         self._input_logged = False
         self._input_names = ([n for n, _, _ in _STATE_INPUTS]
                              + ["est_k_3", "est_alpha", "a_g", "health_alarm", "safe_mode_reset"])
@@ -137,12 +99,7 @@ class AmdController(Fmi2Slave):
                 ("U_unlimited", "N", "U before the force and stroke limits"))):
             self.port(name, OUTPUT, unit=unit, start=0.0, description=text,
                       source=("_out", j), depends_on=())
-        self.saturation = 0
-        self.port("saturation", OUTPUT, int, start=0, depends_on=(),
-                  description="bit flags: 1 force limit active, 2 stroke limit active")
-        self.saturated_steps = 0
-        self.port("saturated_steps", OUTPUT, int, start=0, depends_on=(),
-                  description="number of steps so far with a force or stroke limit active")
+        declare_limit_ports(self)
         self._derived = {"effective_top_mass": 0.0, "zero_dynamics_growth_rate": 0.0,
                          "zero_dynamics_min_damping_ratio": 0.0}
         self.port("zero_dynamics_min_damping_ratio", CALCULATED, unit="1", start=0.0,
@@ -167,15 +124,7 @@ class AmdController(Fmi2Slave):
                                 allow_unstable=bool(self.allow_unstable),
                                 substeps=int(self.substeps))
         self.saturated_steps = 0
-        damper = model.damper
-        self._supervisor = core.SafetySupervisor(core.SupervisorSettings(
-            ramp_time=float(self.ramp_time), hold_time=float(self.hold_time),
-            safe_damping=2.0 * float(self.safe_damping_ratio) * math.sqrt(damper.k_a * damper.m_a),
-            force_limit=actuator_limit(self.force_limit), force_alarm=actuator_limit(self.force_alarm),
-            stroke_alarm=actuator_limit(self.stroke_alarm),
-            surface_alarm=actuator_limit(self.surface_alarm)))
-        self.safe_mode = self.safe_mode_reason = 0
-        self._safe_at = -1.0
+        self._safe = SafeMode(self, core, model.damper)
         self._input_logged = False
         for j, name in enumerate(self._input_names):
             self._valid[j] = float(getattr(self, name))
@@ -206,7 +155,7 @@ class AmdController(Fmi2Slave):
                     positive is False and v < 0):
                 valid[j] = v
         message = guard.message(*bad)
-        self._supervisor.flag(core.supervisor.REASON_INPUT, message)
+        self._safe.supervisor.flag(core.supervisor.REASON_INPUT, message)
         if not self._input_logged:
             self.log(f"{self.instance_name}: t={t:.6g} s: {message}; its last valid value is "
                      "held (logged once per run of refusals)", Fmi2Status.warning)
@@ -220,31 +169,13 @@ class AmdController(Fmi2Slave):
             x[i] = valid[j]
         n = len(_STATE_INPUTS)
         k_3, alpha, a_g, alarm, reset = valid[n], valid[n + 1], valid[n + 2], valid[n + 3], valid[n + 4]
-        sup = self._supervisor
-        if reset > 0.5 and sup.mode != core.supervisor.MODE_ACTIVE:
-            self.log(f"{self.instance_name}: t={current_time:.6g} s: safe mode reset by the "
-                     "master; active control resumes", Fmi2Status.warning)
-            sup.reset()
-            self._safe_at = -1.0
         c = self._ctrl
         c.step(x, alpha, k_3, a_g, step_size)
-        t_end = current_time + step_size
-        was = sup.mode
-        if not self.supervise:
-            U = sup.limit(c.U)
-        else:
-            U = sup.apply(t_end, step_size, c.U,
-                          health_alarm=bool(self.use_health) and alarm > 0.5, stroke=x[3],
-                          surface=c.sliding_surface, force=c.U_unlimited, stroke_rate=x[7])
-        if was == core.supervisor.MODE_ACTIVE and sup.mode != was:
-            self._safe_at = t_end
-            self.log(f"{self.instance_name}: t={t_end:.6g} s: safe mode: "
-                     f"{core.supervisor.describe_reason(sup.reason)} ({sup.detail}); U ramps "
-                     f"to 0 over {sup.settings.ramp_time:g} s, braking the damper, and stays 0 "
-                     "until reset",
-                     Fmi2Status.warning)
-        self.safe_mode = int(sup.mode)
-        self.safe_mode_reason = int(sup.reason)
+        safe = self._safe
+        U = safe.apply(current_time + step_size, step_size, c.U, c.U_unlimited, alarm, reset,
+                       float(self.actuator_force), stroke=x[3], stroke_rate=x[7],
+                       surface=c.sliding_surface)
+        safe.publish(self)
         out = self._out
         out[0] = U
         out[1] = c.sliding_surface
@@ -255,6 +186,4 @@ class AmdController(Fmi2Slave):
         for j in range(1, 6):            # no non-finite output with status OK
             if not math.isfinite(out[j]):
                 out[j] = 0.0
-        self.saturation = int(c.saturation)
-        if self.saturation:
-            self.saturated_steps += 1
+        count_saturation(self, c.saturation)

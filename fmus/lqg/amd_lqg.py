@@ -7,16 +7,30 @@ filter are computed with SciPy's Riccati solvers for ``design_step``; a step
 of another size is refused. At ``doStep(t_k, h)`` the inputs are the four
 measured absolute accelerations at t_k + h (the plant's outputs in a
 Gauss-Seidel master that steps the plant first); U is computed, limited and
-held by the master over the next step. The controller needs no estimator.
+held by the master over the next step.
+
+The safe mode is the MRSMC's (docs/safety.md, ``amd_lqg_ports.SafeMode``): the
+estimator's ``health_alarm`` (the UKF watches the same four accelerometers),
+the actuator's load cell ``actuator_force``, the command, the force and the
+filter's stroke x_4 are checked; on a fault U ramps to 0 (by default fast and
+without a brake: docs/safety.md) and stays 0 until ``safe_mode_reset``. The Kalman
+filter predicts with the force actually sent. Refused inputs (non-finite or
+beyond their range) are logged with their name; a refused measurement is
+not used for the filter's update (``refused_measurements``) and, like any
+refused input, sends the loop to its safe mode.
 """
+import math
 from pathlib import Path
 
 import numpy as np
+from pythonfmu.enums import Fmi2Status
 
 from amd_lqg_fmi import AmdSlave as Fmi2Slave
 from amd_lqg_fmi import (CALCULATED, INPUT, OUTPUT, PARAMETER, actuator_limit,
                          declare_actuator_limits, declare_model_parameters, import_core,
                          model_from_parameters)
+from amd_lqg_guard import InputGuard
+from amd_lqg_ports import SafeMode, count_saturation, declare_limit_ports, declare_safety_ports
 
 core = import_core(Path(__file__).parent, "amd_lqg_physics")
 
@@ -37,12 +51,32 @@ _WEIGHTS = (
 )
 
 
+class SupervisedLQG(core.LQGController):
+    """The LQG with the safe mode between its limits and the actuator: the filter predicts
+    with (and the measurement model feeds through) the force actually sent."""
+
+    safe = None                   # SafeMode, set by the FMU
+    # the step's context, set by the FMU before step(): its end, length, the health alarm
+    # and the reset input (their last valid values), the load cell's reading
+    t_end, dt, alarm, reset, load_cell = 0.0, 0.0, 0.0, 0.0, 0.0
+
+    def command(self, U_unlimited):
+        U = super().command(U_unlimited)
+        xf = self.x_filt
+        U = self.safe.apply(self.t_end, self.dt, U, U_unlimited, self.alarm, self.reset,
+                            self.load_cell, stroke=xf[3], stroke_rate=xf[7])
+        self.U = U
+        return U
+
+
 class AmdLqg(Fmi2Slave):
     """LQG (H2) controller of the active mass damper fed by four accelerometers."""
 
     description = ("LQG (H2) controller of the active mass damper: LQR on the linearised frame "
                    "and a steady-state Kalman filter of the four measured absolute accelerations")
-    state_attributes = ("_ctrl", "_y", "_out", "saturation", "saturated_steps", "_derived")
+    state_attributes = ("_ctrl", "_y", "_out", "saturation", "saturated_steps", "_derived",
+                        "_safe", "safe_mode", "safe_mode_reason", "safe_mode_at",
+                        "refused_measurements", "_input_logged")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -60,9 +94,9 @@ class AmdLqg(Fmi2Slave):
         for j, name in enumerate(_MEASUREMENTS):
             what = f"floor {j + 1}" if j < 3 else "the damper mass"
             self.port(name, INPUT, unit="m/s2", start=0.0,
-                      description=f"measured absolute acceleration of {what} (from the plant's {name})",
-                      getter=(lambda j=j: self._y[j]),
-                      setter=(lambda v, j=j: self._y.__setitem__(j, v)))
+                      description=f"measured absolute acceleration of {what} (from the plant's {name})")
+        declare_safety_ports(self, core, surface=False, stroke_source="the filter's estimated ",
+                             release=core.supervisor.SAFE_MODE_RELEASE)
         self._out = np.zeros(6)
         for j, (name, unit, text) in enumerate((
                 ("U", "N", "actuator force U on the damper mass (reaction on floor 3)"),
@@ -72,16 +106,16 @@ class AmdLqg(Fmi2Slave):
                 ("estimated_drift_3", "m", "Kalman estimate of the interstory drift of story 3"),
                 ("estimated_damper_stroke", "m", "Kalman estimate of the damper stroke x_4"))):
             self.port(name, OUTPUT, unit=unit, start=0.0, description=text,
-                      getter=(lambda j=j: self._out[j]), depends_on=())
-        self.saturation = 0
-        self.port("saturation", OUTPUT, int, start=0, depends_on=(),
-                  description="bit flags: 1 force limit active, 2 stroke limit active")
-        self.saturated_steps = 0
-        self.port("saturated_steps", OUTPUT, int, start=0, depends_on=(),
-                  description="number of steps so far with a force or stroke limit active")
+                      source=("_out", j), depends_on=())
+        declare_limit_ports(self)
         self.refused_measurements = 0
         self.port("refused_measurements", OUTPUT, int, start=0, depends_on=(),
-                  description="steps whose measurements were not finite (no filter update)")
+                  description="steps whose measurements were refused (non-finite or out of "
+                              "range: no filter update)")
+        self._inputs = _MEASUREMENTS + ("health_alarm", "safe_mode_reset")
+        self._guard = InputGuard(self, self._inputs)
+        self._input_logged = False
+        self._safe = None
         self._derived = {"regulator_spectral_radius": 0.0, "estimator_spectral_radius": 0.0}
         for name, text in (("regulator_spectral_radius", "max |eig(A_d - B_d K)|"),
                            ("estimator_spectral_radius", "max |eig(A_d - L C A_d)|")):
@@ -93,9 +127,11 @@ class AmdLqg(Fmi2Slave):
     def initialize(self):
         model = model_from_parameters(self, core, per_story_boucwen=False)
         weights = core.LQGWeights(**{name: float(getattr(self, name)) for name, _, _ in _WEIGHTS})
-        self._ctrl = core.LQGController(model, weights, float(self.design_step),
-                                        force_limit=actuator_limit(self.force_limit),
-                                        stroke_limit=actuator_limit(self.stroke_limit))
+        self._ctrl = SupervisedLQG(model, weights, float(self.design_step),
+                                   force_limit=actuator_limit(self.force_limit),
+                                   stroke_limit=actuator_limit(self.stroke_limit))
+        self._safe = self._ctrl.safe = SafeMode(self, core, model.damper)
+        self._input_logged = False
         d = self._ctrl.design
         self._derived["regulator_spectral_radius"] = float(np.max(np.abs(d.regulator_poles)))
         self._derived["estimator_spectral_radius"] = float(np.max(np.abs(d.estimator_poles)))
@@ -103,20 +139,50 @@ class AmdLqg(Fmi2Slave):
         self.refused_measurements = 0
         self._out[:] = 0.0
 
+    def _refused(self, t, bad) -> None:
+        """A refused input: logged with its name (once per run of refusals), safe mode."""
+        message = self._guard.message(*bad)
+        self._safe.supervisor.flag(core.supervisor.REASON_INPUT, message)
+        if not self._input_logged:
+            self.log(f"{self.instance_name}: t={t:.6g} s: {message}; "
+                     + ("the filter is not updated" if bad[0] in _MEASUREMENTS
+                        else "its last valid value is held") + " (logged once per run of refusals)",
+                     Fmi2Status.warning)
+            self._input_logged = True
+
     def step(self, current_time, step_size):
         c = self._ctrl
         if abs(step_size - c.h) > 1e-9 * c.h:
             raise ValueError(f"step size {step_size:g} s: the design is discretised for "
                              f"design_step = {c.h:g} s (set design_step)")
+        y = self._y
+        y[0] = self.measured_acceleration_1
+        y[1] = self.measured_acceleration_2
+        y[2] = self.measured_acceleration_3
+        y[3] = self.measured_damper_acceleration
+        alarm, reset = float(self.health_alarm), float(self.safe_mode_reset)
+        bad = self._guard.bad()
+        if bad is not None:
+            self._refused(current_time, bad)
+            for j, (name, bound, _) in enumerate(self._guard.checks[:4]):
+                if not abs(y[j]) <= bound:
+                    y[j] = math.nan          # the core's refusal: no update, counted
+            if 0.0 <= alarm <= 1.0:
+                c.alarm = alarm
+            if 0.0 <= reset <= 1.0:
+                c.reset = reset
+        else:
+            self._input_logged = False
+            c.alarm, c.reset = alarm, reset
+        c.t_end, c.dt, c.load_cell = current_time + step_size, step_size, float(self.actuator_force)
         out = self._out
-        out[0] = c.step(self._y)
-        out[1] = c.U_unlimited
+        out[0] = c.step(y)
+        self._safe.publish(self)
+        out[1] = c.U_unlimited if math.isfinite(c.U_unlimited) else 0.0
         xf = c.x_filt
         out[2] = xf[0]
         out[3] = xf[1] - xf[0]
         out[4] = xf[2] - xf[1]
         out[5] = xf[3]
-        self.saturation = int(c.saturation)
-        if self.saturation:
-            self.saturated_steps += 1
+        count_saturation(self, c.saturation)
         self.refused_measurements = int(c.refused_measurements)
