@@ -166,18 +166,16 @@ class SafetySupervisor:
             if not (math.isfinite(U) and math.isfinite(force)):
                 reason |= REASON_COMMAND
                 detail = detail or f"U = {U!r}"
-            for j, (value, limit, bit, what) in enumerate((
-                    (force, s.force_alarm, REASON_FORCE, "|U|"),
-                    (stroke, s.stroke_alarm, REASON_STROKE, "|x_4|"),
-                    (surface, s.surface_alarm, REASON_SURFACE, "|S|"))):
-                if abs(value) > limit:          # NaN compares False: handled above
-                    self._over[j] += dt
-                    if self._over[j] >= s.hold_time - 1e-12:
-                        reason |= bit
-                        detail = detail or (f"{what} = {abs(value):.4g} > {limit:.4g} for "
-                                            f"{self._over[j]:.3g} s")
-                else:
-                    self._over[j] = 0.0
+            # the three held alarms, without building a tuple per step
+            if self._beyond(0, force, s.force_alarm, dt):
+                reason |= REASON_FORCE
+                detail = detail or self._held_detail(0, "|U|", force, s.force_alarm)
+            if self._beyond(1, stroke, s.stroke_alarm, dt):
+                reason |= REASON_STROKE
+                detail = detail or self._held_detail(1, "|x_4|", stroke, s.stroke_alarm)
+            if self._beyond(2, surface, s.surface_alarm, dt):
+                reason |= REASON_SURFACE
+                detail = detail or self._held_detail(2, "|S|", surface, s.surface_alarm)
             self._pending = 0
             if reason:
                 if reason & REASON_ACTUATOR:
@@ -204,6 +202,18 @@ class SafetySupervisor:
             return self.U
         self.U = 0.0
         return 0.0
+
+    def _beyond(self, j: int, value: float, limit: float, dt: float) -> bool:
+        """|value| above ``limit`` for ``hold_time`` (timer j); NaN compares False (it is
+        the non-finite check's)."""
+        if abs(value) > limit:
+            self._over[j] += dt
+            return self._over[j] >= self.settings.hold_time - 1e-12
+        self._over[j] = 0.0
+        return False
+
+    def _held_detail(self, j: int, what: str, value: float, limit: float) -> str:
+        return f"{what} = {abs(value):.4g} > {limit:.4g} for {self._over[j]:.3g} s"
 
     def limit(self, U: float) -> float:
         """U within +-force_limit; a non-finite U becomes 0."""

@@ -496,6 +496,7 @@ def _load_slave_class(name: str):
         return mod
     fmi = load(src.fmi_module, root / "common" / "amd_fmi.py")
     load(f"{src.module}_guard", root / "common" / "amd_guard.py")     # as build._stage names it
+    load(f"{src.module}_ports", root / "common" / "amd_controller_ports.py")
     if src.records:
         sys.modules[f"{src.module}_records"] = records
     mod = load(src.module, root / src.folder / f"{src.module}.py")

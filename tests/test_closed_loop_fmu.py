@@ -22,8 +22,10 @@ def test_controller_inputs_are_estimator_outputs(fmu_dir):
     md = read_model_description(str(fmu_dir / "controller.fmu"))
     est = read_model_description(str(fmu_dir / "estimator.fmu"))
     est_out = {v.name for v in est.modelVariables if v.causality == "output"}
-    # a_g comes from the record, safe_mode_reset from the master (issue 11)
-    ins = {v.name for v in md.modelVariables if v.causality == "input"} - {"a_g", "safe_mode_reset"}
+    # a_g comes from the record, safe_mode_reset from the master, actuator_force (the load
+    # cell) from the plant (issue 11)
+    ins = {v.name for v in md.modelVariables if v.causality == "input"} - {
+        "a_g", "safe_mode_reset", "actuator_force"}
     assert ins <= est_out          # every controller input is an estimator output, by name
 
 

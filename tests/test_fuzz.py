@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 DRIVER = Path(__file__).with_name("fuzz_driver.py")
-FMUS = ("plant", "estimator", "controller", "ground_motion")
+FMUS = ("plant", "estimator", "controller", "lqg", "ground_motion")
 FAILURES = ("fatal", "crash", "hang", "non_finite_ok", "unlogged")
 
 
@@ -32,7 +32,7 @@ def _check(result: dict, cases: int) -> None:
 
 
 @pytest.mark.parametrize("name, cases", [("plant", 300), ("estimator", 200), ("controller", 300),
-                                         ("ground_motion", 200)])
+                                         ("lqg", 200), ("ground_motion", 200)])
 def test_fuzz_fmu(fmu_dir, name, cases):
     _check(fuzz(fmu_dir, name, seed=11, cases=cases), cases)
 

@@ -116,10 +116,12 @@ def test_noise_ten_times_the_filters_assumption(loop):
     assert np.all(r["peak_drift"] / loop.tmd <= 1.05)
 
 
-def test_no_false_switch_fault_free_longer_record(loop, shared_data, monkeypatch):
-    """Fault free over 20 s of the other El Centro record (USGS S00E), unlimited actuator."""
+@pytest.mark.parametrize("force_limit", [0.0, FORCE_LIMIT], ids=["unlimited", "3MN"])
+def test_no_false_switch_fault_free_longer_record(loop, shared_data, monkeypatch, force_limit):
+    """Fault free over 20 s of the other El Centro record (USGS S00E): the paper's gains with
+    an unlimited actuator, the practical gains with the 3 MN actuator of the fault tests."""
     monkeypatch.setenv("AMD_COSIM_DATA", str(shared_data))
-    r = loop(record=elcentro_s00e(shared_data), duration=20.0, force_limit=0.0)
+    r = loop(record=elcentro_s00e(shared_data), duration=20.0, force_limit=force_limit)
     assert r["faults_acted"] == []
     assert r["health_alarm_at_s"] is None
     assert not r["safe_mode"] and r["safe_mode_reason"] is None

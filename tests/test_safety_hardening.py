@@ -123,6 +123,12 @@ def test_estimator_refuses_huge_measurement_and_recovers(fmu_dir, elcentro_490):
     ("plant", "sensor3_bias", math.nan, ["sensor3_bias = nan"]),
     ("estimator", "health_window", 0, ["health_window = 0"]),
     ("controller", "ramp_time", -1.0, ["ramp_time = -1.0"]),
+    ("lqg", "ramp_time", -1.0, ["ramp_time = -1.0"]),
+    ("lqg", "m_2", 1e30, ["m_2 = 1e+30", "(0, 1e+09]"]),
+    ("lqg", "design_step", 1e30, ["design_step = 1e+30", "(0, 1] s"]),
+    # found by the fuzz suite: an admissible but absurd 1.5 kg floor; SciPy's Riccati solver
+    # fails, and the refusal names what was set
+    ("lqg", "m_1", 1.4960805522182323, ["no finite solution", "m_1 = 1.4960805522182323"]),
     ("ground_motion", "pga", math.inf, ["pga = inf"]),
 ])
 def test_parameter_refused_with_name_value_and_range(fmu_dir, fmu, name, value, words):
@@ -158,3 +164,33 @@ def test_every_parameter_has_a_range(fmu_dir):
                 else:
                     assert guard.check_value(v.name, float(v.start) if v.type == "Real"
                                              else int(v.start), rule) is None, v.name
+
+
+@pytest.mark.parametrize("j, value", [(1, 1e300), (3, math.nan), (4, math.nan), (5, -2.0)])
+def test_lqg_bad_input_logged_safe_mode(fmu_dir, j, value):
+    """The LQG FMU: a refused measurement is not used (counted), a refused health_alarm or
+    reset holds its last value; each is logged by name and sends the loop to its safe mode."""
+    names = ["measured_acceleration_1", "measured_acceleration_2", "measured_acceleration_3",
+             "measured_damper_acceleration", "health_alarm", "safe_mode_reset", "actuator_force"]
+    c = Component(fmu_dir / "lqg.fmu", f"lqg_bad_{j}")
+    c.set_start_values({"force_limit": 1e6})
+    c.initialize(0.0)
+    inp, out = c.bind(names, ["U", "safe_mode", "safe_mode_at", "refused_measurements",
+                              "estimated_damper_stroke"])
+    rng = np.random.default_rng(j)
+    for k in range(200):
+        inp[:] = 0.0
+        inp[:4] = rng.normal(0, 0.5, 4)
+        inp[6] = out[0]                          # a healthy actuator's load cell
+        if k == 100:
+            inp[j] = value
+        c.set_inputs()
+        c.do_step(k * 1e-3, 1e-3)
+        c.read_outputs()
+        assert np.all(np.isfinite(out)) and abs(out[0]) <= 1e6
+        if k < 100:
+            assert out[1] == 0
+    assert out[1] == 2 and abs(out[2] - 0.101) < 1e-9 and out[0] == 0.0
+    assert out[3] == (1 if j < 4 else 0)
+    assert any(f"input {names[j]} = " in line for line in c.log), list(c.log)[-3:]
+    assert any("safe mode: non-finite or out-of-range controller input" in line for line in c.log)

@@ -96,6 +96,19 @@ def declare_safety_ports(slave, core, surface: bool, stroke_source: str, release
                description="time the safe mode was entered (-1: not entered)")
 
 
+def check_ruled_parameters(slave, guard) -> None:
+    """``guard.check_parameters`` for the parameters that have a rule in its table; the
+    others (the LQG's design weights and step) are checked by the physics core, also with a
+    message naming them."""
+    from pythonfmu.enums import Fmi2Causality
+    for v in slave.vars.values():
+        rule = guard.rule_for(v.name) if v.causality == Fmi2Causality.parameter else None
+        if rule is not None:
+            message = guard.check_value(v.name, v.getter(), rule)
+            if message:
+                raise ValueError(message)
+
+
 def _limit(value) -> float:
     return math.inf if float(value) == 0 else float(value)
 

@@ -23,17 +23,22 @@ import math
 from pathlib import Path
 
 import numpy as np
-from pythonfmu.enums import Fmi2Status
+from pythonfmu.enums import Fmi2Causality, Fmi2Status
 
 from amd_lqg_fmi import AmdSlave as Fmi2Slave
 from amd_lqg_fmi import (CALCULATED, INPUT, OUTPUT, PARAMETER, actuator_limit,
                          declare_actuator_limits, declare_model_parameters, import_core,
                          model_from_parameters)
+import amd_lqg_guard
 from amd_lqg_guard import InputGuard
-from amd_lqg_ports import SafeMode, count_saturation, declare_limit_ports, declare_safety_ports
+from amd_lqg_ports import (SafeMode, check_ruled_parameters, count_saturation,
+                           declare_limit_ports, declare_safety_ports)
 
 core = import_core(Path(__file__).parent, "amd_lqg_physics")
 
+#: s, the longest communication step a design is made for (its own refusal; 1 Hz control
+#: of a building with a 0.5 s first period is already meaningless)
+_MAX_DESIGN_STEP = 1.0
 _MEASUREMENTS = ("measured_acceleration_1", "measured_acceleration_2", "measured_acceleration_3",
                  "measured_damper_acceleration")
 _WEIGHTS = (
@@ -125,11 +130,25 @@ class AmdLqg(Fmi2Slave):
         self._ctrl = None
 
     def initialize(self):
+        check_ruled_parameters(self, amd_lqg_guard)
+        step = float(self.design_step)
+        if not 0.0 < step <= _MAX_DESIGN_STEP:
+            raise ValueError(f"design_step = {step!r} is outside its admissible range "
+                             f"(0, {_MAX_DESIGN_STEP:g}] s")
         model = model_from_parameters(self, core, per_story_boucwen=False)
         weights = core.LQGWeights(**{name: float(getattr(self, name)) for name, _, _ in _WEIGHTS})
-        self._ctrl = SupervisedLQG(model, weights, float(self.design_step),
-                                   force_limit=actuator_limit(self.force_limit),
-                                   stroke_limit=actuator_limit(self.stroke_limit))
+        try:
+            self._ctrl = SupervisedLQG(model, weights, step,
+                                       force_limit=actuator_limit(self.force_limit),
+                                       stroke_limit=actuator_limit(self.stroke_limit))
+        except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
+            if isinstance(exc, core.ParameterError):
+                raise
+            changed = ", ".join(f"{v.name} = {v.getter()!r}" for v in self.vars.values()
+                                if v.causality == Fmi2Causality.parameter
+                                and v.getter() != v.start) or "the defaults"
+            raise ValueError(f"the LQG design (Riccati equations) has no finite solution for "
+                             f"{changed} ({type(exc).__name__}: {exc})") from None
         self._safe = self._ctrl.safe = SafeMode(self, core, model.damper)
         self._input_logged = False
         d = self._ctrl.design
@@ -184,5 +203,8 @@ class AmdLqg(Fmi2Slave):
         out[3] = xf[1] - xf[0]
         out[4] = xf[2] - xf[1]
         out[5] = xf[3]
+        for j in range(1, 6):            # no non-finite output with status OK
+            if not math.isfinite(out[j]):
+                out[j] = 0.0
         count_saturation(self, c.saturation)
         self.refused_measurements = int(c.refused_measurements)
