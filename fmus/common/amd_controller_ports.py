@@ -109,6 +109,16 @@ def check_ruled_parameters(slave, guard) -> None:
                 raise ValueError(message)
 
 
+def refuse_design(slave, what: str, exc: Exception) -> ValueError:
+    """The refusal of a design that failed numerically (SciPy's LinAlgError, an overflow, ...)
+    for admissible parameters: it names every parameter set away from its start value."""
+    from pythonfmu.enums import Fmi2Causality
+    changed = ", ".join(f"{v.name} = {v.getter()!r}" for v in slave.vars.values()
+                        if v.causality == Fmi2Causality.parameter and v.getter() != v.start)
+    return ValueError(f"{what} has no finite solution for {changed or 'the start values'} "
+                      f"({type(exc).__name__}: {exc})")
+
+
 def _limit(value) -> float:
     return math.inf if float(value) == 0 else float(value)
 

@@ -24,7 +24,7 @@ from amd_controller_fmi import (CALCULATED, INPUT, OUTPUT, PARAMETER, actuator_l
                                 model_from_parameters)
 from amd_controller_guard import InputGuard, check_parameters
 from amd_controller_ports import (SafeMode, count_saturation, declare_limit_ports,
-                                  declare_safety_ports)
+                                  declare_safety_ports, refuse_design)
 
 core = import_core(Path(__file__).parent, "amd_controller_physics")
 
@@ -119,10 +119,13 @@ class AmdController(Fmi2Slave):
         check_parameters(self)
         model = model_from_parameters(self, core, per_story_boucwen=False)
         gains = core.GainSet(**{name: float(getattr(self, name)) for name, _, _ in _GAINS})
-        self._ctrl = core.MRSMC(model, gains, force_limit=actuator_limit(self.force_limit),
-                                stroke_limit=actuator_limit(self.stroke_limit),
-                                allow_unstable=bool(self.allow_unstable),
-                                substeps=int(self.substeps))
+        try:
+            self._ctrl = core.MRSMC(model, gains, force_limit=actuator_limit(self.force_limit),
+                                    stroke_limit=actuator_limit(self.stroke_limit),
+                                    allow_unstable=bool(self.allow_unstable),
+                                    substeps=int(self.substeps))
+        except (ArithmeticError, np.linalg.LinAlgError) as exc:
+            raise refuse_design(self, "the zero-dynamics analysis of these gains", exc) from None
         self.saturated_steps = 0
         self._safe = SafeMode(self, core, model.damper)
         self._input_logged = False

@@ -23,7 +23,7 @@ import math
 from pathlib import Path
 
 import numpy as np
-from pythonfmu.enums import Fmi2Causality, Fmi2Status
+from pythonfmu.enums import Fmi2Status
 
 from amd_lqg_fmi import AmdSlave as Fmi2Slave
 from amd_lqg_fmi import (CALCULATED, INPUT, OUTPUT, PARAMETER, actuator_limit,
@@ -32,7 +32,7 @@ from amd_lqg_fmi import (CALCULATED, INPUT, OUTPUT, PARAMETER, actuator_limit,
 import amd_lqg_guard
 from amd_lqg_guard import InputGuard
 from amd_lqg_ports import (SafeMode, check_ruled_parameters, count_saturation,
-                           declare_limit_ports, declare_safety_ports)
+                           declare_limit_ports, declare_safety_ports, refuse_design)
 
 core = import_core(Path(__file__).parent, "amd_lqg_physics")
 
@@ -144,11 +144,7 @@ class AmdLqg(Fmi2Slave):
         except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
             if isinstance(exc, core.ParameterError):
                 raise
-            changed = ", ".join(f"{v.name} = {v.getter()!r}" for v in self.vars.values()
-                                if v.causality == Fmi2Causality.parameter
-                                and v.getter() != v.start) or "the defaults"
-            raise ValueError(f"the LQG design (Riccati equations) has no finite solution for "
-                             f"{changed} ({type(exc).__name__}: {exc})") from None
+            raise refuse_design(self, "the LQG design (Riccati equations)", exc) from None
         self._safe = self._ctrl.safe = SafeMode(self, core, model.damper)
         self._input_logged = False
         d = self._ctrl.design
