@@ -127,3 +127,27 @@ def test_no_false_switch_fault_free_longer_record(loop, shared_data, monkeypatch
     assert not r["safe_mode"] and r["safe_mode_reason"] is None
     assert np.all(r["res"]["controller.safe_mode"] == 0)
     assert np.all(r["peak_drift"] < loop.tmd * 1.0)       # the AMD still beats the TMD
+
+
+@pytest.mark.parametrize("actuator", [{"actuator_delay": "0.005"}, {"actuator_lag": "0.02"}],
+                         ids=["delay 5 ms", "lag 20 ms"])
+def test_load_cell_knows_the_plants_actuator_no_false_switch(loop, actuator):
+    """The plant's physical actuator (issue 10) is handed to the controller's load-cell check
+    by the orchestrator; fault free, it never switches."""
+    from amd_cosim.scenario import start_values
+    plant = {"plant": actuator}
+    sc = Scenario(record=elcentro_peer(), duration=DURATION, force_limit=FORCE_LIMIT, sets=plant)
+    sv = start_values(sc, "amd", allow_unstable=False)
+    assert {k: sv["controller"][k] for k in actuator} == actuator
+    assert sv["controller"]["actuator_force_limit"] == FORCE_LIMIT
+    r = loop(sets=plant)
+    assert not r["safe_mode"] and np.all(r["res"]["controller.safe_mode"] == 0)
+    assert np.all(r["peak_drift"] < loop.tmd)
+
+
+def test_load_cell_told_a_wrong_actuator_switches(loop):
+    """A controller told of a 50 ms delay the plant's actuator does not have: the load cell
+    sees the force arrive early and the loop goes to its safe mode (the check is live)."""
+    r = loop(sets={"controller": {"actuator_delay": "0.05"}})
+    assert r["safe_mode"] and r["safe_mode_reason"].startswith("actuator force (load cell)")
+    assert r["safe_mode_at_s"] < 2.5         # measured 1.91 s, once |U| is beyond 0.11 MN
