@@ -37,6 +37,7 @@ import numpy as np
 
 from .dynamics import (_A, _BETA, _GAMMA, _N, HAVE_NUMBA, N_PARAM, N_STATE, PARAM, PlantModel,
                        _derivative_rows, _equilibrium_z_row, _rk4_rows, njit)
+from .health import _monitor_update
 from .parameters import ParameterError
 
 PARAMETER_NAMES = ("k_1", "k_2", "k_3", "alpha", "A", "beta", "gamma")
@@ -478,25 +479,28 @@ def _ukf_step(ws, iw, acc, a_g, U, h, use_z):
 
 
 @njit(cache=True)
-def _output_vector(x, P, index7, kind7, nominal7, z_pseudo, has_z, nis, out):
+def _output_vector(ws, iw, map7, has_z, nis, out):
     """The estimator's outputs: 11 states, 7 parameters (natural units), their standard
-    deviations (delta method), z^e and the NIS, into ``out`` (40,)."""
+    deviations (delta method), z^e and the NIS, into ``out`` (40,). ``map7`` (3, 7): per
+    parameter its column in x (-1: known), its transform, its nominal value. Returns the
+    index of the first non-finite output, -1 if all are finite."""
+    x, P, z_pseudo = _buf(ws, iw, _B_X_EST)[0], _buf(ws, iw, _B_P), _buf(ws, iw, _B_Z)[0]
     for j in range(11):
         out[j] = x[j]
         out[18 + j] = math.sqrt(max(P[j, j], 0.0))
     for j in range(7):
-        i = index7[j]
+        i = int(map7[0, j])
         if i < 0:                      # known: nominal value, no spread
-            out[11 + j] = nominal7[j]
+            out[11 + j] = map7[2, j]
             out[29 + j] = 0.0
             continue
         v = x[i]
         sd = math.sqrt(max(P[i, i], 0.0))
-        if kind7[j] == _KIND_LOGIT:
+        if int(map7[1, j]) == _KIND_LOGIT:
             val = 1.0 / (1.0 + math.exp(-v))
             out[29 + j] = val * (1.0 - val) * sd
         else:
-            val = nominal7[j] * math.exp(v)
+            val = map7[2, j] * math.exp(v)
             out[29 + j] = val * sd
         out[11 + j] = val
     ok = has_z
@@ -507,6 +511,20 @@ def _output_vector(x, P, index7, kind7, nominal7, z_pseudo, has_z, nis, out):
     for j in range(3):
         out[36 + j] = z_pseudo[j] if ok else 0.0
     out[39] = nis
+    for j in range(40):
+        if not math.isfinite(out[j]):
+            return j
+    return -1
+
+
+@njit(cache=True)
+def _outputs_and_health(ws, iw, map7, has_z, nis, out, dof, refused, repaired, fs, js, ring):
+    """:func:`_output_vector`, then the health monitor's step (health._monitor_update) on
+    this estimate, in one call: returns (first non-finite output or -1, alarm bits)."""
+    j = _output_vector(ws, iw, map7, has_z, nis, out)
+    bits = _monitor_update(nis, dof, refused, repaired, _buf(ws, iw, _B_X_EST)[0],
+                           _buf(ws, iw, _B_P), out[11:18], fs, js, ring)
+    return j, bits
 
 
 class SymmetricSigmaPoints:
@@ -758,6 +776,7 @@ class BoucWenUKF:
         self._kind7 = np.array([_KIND_LOGIT if p == "alpha" else _KIND_LOG for p in PARAMETER_NAMES],
                                dtype=np.int64)
         self._nominal7 = np.array([self.nominal[p] for p in PARAMETER_NAMES], dtype=float)
+        self._map7 = np.array([self._index7, self._kind7, self._nominal7], dtype=float)
         self._prediction_failed = False
         # pseudo-observation z^e from the previous posterior (none until the first update)
         self._has_z = False
@@ -860,10 +879,21 @@ class BoucWenUKF:
             out[name] = v * (1 - v) * sd if name == "alpha" else v * sd
         return out
 
-    def outputs(self, out: np.ndarray) -> None:
-        """Fill ``out`` (40,): states, parameters, their stds, z^e, NIS (the FMU's outputs)."""
-        _output_vector(self.x, self.P, self._index7, self._kind7, self._nominal7,
-                       self._buffer("z")[0], self.n_z > 0 and self._has_z, self.nis, out)
+    def outputs(self, out: np.ndarray) -> int:
+        """Fill ``out`` (40,): states, parameters, their stds, z^e, NIS (the FMU's outputs).
+        Returns the index of the first non-finite output, -1 if all are finite."""
+        return _output_vector(self._ws, self._iw, self._map7, self.n_z > 0 and self._has_z,
+                              self.nis, out)
+
+    def outputs_and_health(self, out: np.ndarray, monitor, dof: int, refused: bool,
+                           repaired: bool) -> tuple[int, int]:
+        """:meth:`outputs`, then ``monitor.update`` (a :class:`HealthMonitor`) with this
+        step's NIS over ``dof`` measurements, the estimate, its covariance and the seven
+        parameters of ``out``, in one compiled call. Returns (the first non-finite output
+        or -1, the monitor's alarm bits)."""
+        return _outputs_and_health(self._ws, self._iw, self._map7,
+                                   self.n_z > 0 and self._has_z, self.nis, out, dof,
+                                   refused, repaired, *monitor.arrays)
 
     def state_std(self) -> np.ndarray:
         return np.sqrt(np.maximum(np.diag(self.P)[:N_STATE], 0.0))

@@ -139,43 +139,141 @@ class HealthSettings:
         return self
 
 
+# the monitor's state, in two arrays the kernel updates in place (no allocation per step)
+_F_SUM, _F_DOF_SUM, _F_STATISTIC, _F_INFLATION, _F_Z, _F_MAX_VAR, _F_MAX_DISPLACEMENT, \
+    _F_MAX_VELOCITY, _F_FACTOR, _F_NOMINAL, _F_N_EXPONENT = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 16
+_F_SIZE = 19
+_I_POS, _I_STEPS, _I_REFUSED_RUN, _I_REPAIR_RUN, _I_BITS, _I_SEEN, _I_FIRST_ALARM, \
+    _I_WINDOW, _I_WARMUP, _I_MAX_REFUSED, _I_MAX_REPAIRS = range(11)
+_I_SIZE = 11
+
+
+@njit(cache=True)
+def _chi2_bound(inflation, z, dof):
+    """inflation x :func:`chi2_upper_quantile` (z: the normal quantile of 1 - probability)."""
+    c = 2.0 / (9.0 * dof)
+    return inflation * (dof * math.pow(1.0 - c + z * math.sqrt(c), 3.0))
+
+
+@njit(cache=True)
+def _monitor_update(nis, dof, refused, repaired, x, P, parameters, fs, js, ring):
+    """:meth:`HealthMonitor.update` on the state arrays ``fs``, ``js`` and the NIS ring
+    ``ring`` (2, W): the tests of the module docstring for one step; returns the bits."""
+    bits = 0
+    js[_I_STEPS] += 1
+    # windowed NIS (a refused step adds nothing to the window)
+    nis_k = 0.0
+    dof_k = 0.0
+    if refused:
+        js[_I_REFUSED_RUN] += 1
+    else:
+        js[_I_REFUSED_RUN] = 0
+        if not math.isfinite(nis):
+            bits |= ALARM_NON_FINITE
+        else:
+            nis_k = nis
+            dof_k = float(dof)
+    j = js[_I_POS]
+    fs[_F_SUM] += nis_k - ring[0, j]
+    fs[_F_DOF_SUM] += dof_k - ring[1, j]
+    ring[0, j] = nis_k
+    ring[1, j] = dof_k
+    W = ring.shape[1]
+    js[_I_POS] = (j + 1) % W
+    if js[_I_POS] == 0:        # re-sum once per window: no drift of the running sum
+        a = 0.0
+        b = 0.0
+        for i in range(W):
+            a += ring[0, i]
+            b += ring[1, i]
+        fs[_F_SUM] = a
+        fs[_F_DOF_SUM] = b
+    dof_w = round(fs[_F_DOF_SUM])
+    if dof_w > 0:
+        fs[_F_STATISTIC] = fs[_F_SUM] / _chi2_bound(fs[_F_INFLATION], fs[_F_Z], dof_w)
+        if js[_I_STEPS] >= js[_I_WARMUP] + js[_I_WINDOW] and fs[_F_STATISTIC] > 1.0:
+            bits |= ALARM_NIS
+    if js[_I_REFUSED_RUN] >= js[_I_MAX_REFUSED]:
+        bits |= ALARM_NO_DATA
+    # covariance sanity
+    js[_I_REPAIR_RUN] = js[_I_REPAIR_RUN] + 1 if repaired else 0
+    if js[_I_REPAIR_RUN] >= js[_I_MAX_REPAIRS]:
+        bits |= ALARM_COVARIANCE
+    bits |= _state_checks(x, P, parameters, fs[_F_NOMINAL:_F_NOMINAL + 7],
+                          fs[_F_N_EXPONENT:_F_N_EXPONENT + 3], fs[_F_MAX_VAR],
+                          fs[_F_MAX_DISPLACEMENT], fs[_F_MAX_VELOCITY], fs[_F_FACTOR])
+    js[_I_BITS] = bits
+    js[_I_SEEN] |= bits
+    if bits and js[_I_FIRST_ALARM] < 0:
+        js[_I_FIRST_ALARM] = js[_I_STEPS]
+    return bits
+
+
 class HealthMonitor:
     """Runs the tests of the module docstring once per filter step.
 
     ``bits`` holds the alarm bits of the last step, ``first_alarm_step`` the
     step of the first alarm (None while healthy), ``statistic`` the last
     windowed NIS sum divided by its bound (above 1: the test fails).
+    The state lives in arrays updated by one compiled kernel (no allocation per step).
     """
 
     def __init__(self, settings: HealthSettings | None = None, nominal=None,
                  n_exponent=5.0):
         self.settings = s = (settings or HealthSettings()).validate()
+        fs = np.zeros(_F_SIZE)
         #: nominal k_1, k_2, k_3, alpha, A, beta, gamma (the estimator's PARAMETER_NAMES)
-        self.nominal = np.ones(7) if nominal is None else np.asarray(nominal, dtype=float)
+        fs[_F_NOMINAL:_F_NOMINAL + 7] = 1.0 if nominal is None else np.asarray(nominal, dtype=float)
         #: Bouc-Wen exponent n of each story (one value: all stories)
-        self.n_exponent = np.broadcast_to(np.asarray(n_exponent, dtype=float), (3,)).copy()
-        self._nis = np.zeros(int(s.window_steps))
-        self._dof = np.zeros(int(s.window_steps))
-        self._pos = 0
-        self._sum = 0.0
-        self._dof_sum = 0.0
-        self._bound_cache: dict[int, float] = {}
-        self.steps = 0
-        self.refused_run = 0
-        self.repair_run = 0
-        self.bits = 0
-        self.seen = 0
-        self.first_alarm_step: int | None = None
-        self.statistic = 0.0
+        fs[_F_N_EXPONENT:_F_N_EXPONENT + 3] = np.broadcast_to(
+            np.asarray(n_exponent, dtype=float), (3,))
+        fs[_F_INFLATION] = s.nis_inflation
+        fs[_F_Z] = NormalDist().inv_cdf(1.0 - s.false_alarm_probability)
+        fs[_F_MAX_VAR] = s.max_state_std * s.max_state_std
+        fs[_F_MAX_DISPLACEMENT] = s.max_displacement
+        fs[_F_MAX_VELOCITY] = s.max_velocity
+        fs[_F_FACTOR] = s.parameter_factor
+        js = np.zeros(_I_SIZE, dtype=np.int64)
+        js[_I_FIRST_ALARM] = -1
+        js[_I_WINDOW] = int(s.window_steps)
+        js[_I_WARMUP] = int(s.warmup_steps)
+        js[_I_MAX_REFUSED] = int(s.max_refused)
+        js[_I_MAX_REPAIRS] = int(s.max_repairs)
+        self._fs, self._js = fs, js
+        self._ring = np.zeros((2, int(s.window_steps)))     # NIS, degrees of freedom
+
+    @property
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The state arrays of :func:`_monitor_update` (for a fused kernel, such as
+        ``BoucWenUKF.outputs_and_health``)."""
+        return self._fs, self._js, self._ring
+
+    @property
+    def nominal(self) -> np.ndarray:
+        return self._fs[_F_NOMINAL:_F_NOMINAL + 7]
+
+    @property
+    def n_exponent(self) -> np.ndarray:
+        return self._fs[_F_N_EXPONENT:_F_N_EXPONENT + 3]
+
+    steps = property(lambda self: int(self._js[_I_STEPS]), doc="steps so far")
+    refused_run = property(lambda self: int(self._js[_I_REFUSED_RUN]),
+                           doc="consecutive steps with refused measurements")
+    repair_run = property(lambda self: int(self._js[_I_REPAIR_RUN]),
+                          doc="consecutive steps with a covariance repair")
+    bits = property(lambda self: int(self._js[_I_BITS]), doc="alarm bits of the last step")
+    seen = property(lambda self: int(self._js[_I_SEEN]), doc="OR of every step's bits")
+    statistic = property(lambda self: float(self._fs[_F_STATISTIC]),
+                         doc="last windowed NIS sum over its bound")
+
+    @property
+    def first_alarm_step(self) -> int | None:
+        k = int(self._js[_I_FIRST_ALARM])
+        return None if k < 0 else k
 
     def bound(self, dof: int) -> float:
         """Upper chi-square bound of a window sum with ``dof`` degrees of freedom."""
-        b = self._bound_cache.get(dof)
-        if b is None:
-            b = self.settings.nis_inflation * chi2_upper_quantile(
-                self.settings.false_alarm_probability, dof)
-            self._bound_cache[dof] = b
-        return b
+        return float(_chi2_bound(self._fs[_F_INFLATION], self._fs[_F_Z], dof))
 
     def update(self, nis: float, dof: int, refused: bool, repaired: bool,
                x: np.ndarray, P: np.ndarray, parameters) -> int:
@@ -186,45 +284,6 @@ class HealthMonitor:
         |z| is checked against the Bouc-Wen bound (A/(beta + gamma))^(1/n) of the
         *estimated* A, beta, gamma: the scaling symmetry z -> z/lambda (docs/estimator.md)
         lets the filter's z differ from the plant's while the story force is right."""
-        s = self.settings
-        bits = 0
-        self.steps += 1
-        # windowed NIS (a refused step adds nothing to the window)
-        if refused:
-            self.refused_run += 1
-            nis_k, dof_k = 0.0, 0.0
-        else:
-            self.refused_run = 0
-            if not math.isfinite(nis):
-                bits |= ALARM_NON_FINITE
-                nis_k, dof_k = 0.0, 0.0
-            else:
-                nis_k, dof_k = float(nis), float(dof)
-        j = self._pos
-        self._sum += nis_k - self._nis[j]
-        self._dof_sum += dof_k - self._dof[j]
-        self._nis[j] = nis_k
-        self._dof[j] = dof_k
-        self._pos = (j + 1) % len(self._nis)
-        if self._pos == 0:        # re-sum once per window: no drift of the running sum
-            self._sum = float(self._nis.sum())
-            self._dof_sum = float(self._dof.sum())
-        dof_w = int(round(self._dof_sum))
-        if dof_w > 0:
-            self.statistic = self._sum / self.bound(dof_w)
-            if self.steps >= s.warmup_steps + s.window_steps and self.statistic > 1.0:
-                bits |= ALARM_NIS
-        if self.refused_run >= s.max_refused:
-            bits |= ALARM_NO_DATA
-        # covariance sanity
-        self.repair_run = self.repair_run + 1 if repaired else 0
-        if self.repair_run >= s.max_repairs:
-            bits |= ALARM_COVARIANCE
-        bits |= _state_checks(x, P, parameters, self.nominal, self.n_exponent,
-                              s.max_state_std * s.max_state_std, s.max_displacement,
-                              s.max_velocity, s.parameter_factor)
-        self.bits = bits
-        self.seen |= bits
-        if bits and self.first_alarm_step is None:
-            self.first_alarm_step = self.steps
-        return bits
+        return _monitor_update(float(nis), int(dof), bool(refused), bool(repaired), x, P,
+                               np.asarray(parameters, dtype=float), self._fs, self._js,
+                               self._ring)

@@ -15,7 +15,12 @@ What pythonfmu 0.7 leaves out and this module supplies:
   ``do_step`` here catches it, logs the cause through the FMI logger with
   status error, and returns fmi2Discard, so the master can stop cleanly and
   keep its results; a failed initialisation is reported the same way at the
-  first step.
+  first step;
+* fmi2Warning (under amd-cosim's export library): a step that logged a
+  warning, or whose input guard refused an input (the step went on with the
+  last valid value, or without the measurement), ends with fmi2Warning; a
+  refused input not yet logged in that step gets a log line naming it and its
+  value (:meth:`AmdSlave.input_refused`).
 
 The slave class must be written ``class Name(Fmi2Slave):`` in the FMU's
 module (pythonfmu's C loader finds the class with that pattern), so the
@@ -67,6 +72,7 @@ PARAMETER, INPUT, OUTPUT, CALCULATED = "parameter", "input", "output", "calculat
 _CAUSALITY = {PARAMETER: Fmi2Causality.parameter, INPUT: Fmi2Causality.input,
               OUTPUT: Fmi2Causality.output, CALCULATED: Fmi2Causality.calculatedParameter}
 _TYPES = {float: Real, int: Integer, str: String, bool: Boolean}
+_OK, _WARNING, _DISCARD, _ERROR = 0, 1, 2, 3      # FMI statuses
 
 
 class AmdSlave(_PythonFmuSlave):
@@ -82,8 +88,18 @@ class AmdSlave(_PythonFmuSlave):
     license = "MIT"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=100.0, step_size=0.001)
 
+    #: output arrays (``port(source=(attribute, j))``) that the export library may replace
+    #: by views of its C output buffer, so that publishing them costs nothing: the slave
+    #: then only ever writes into them in place (state restore rebinds them, the library
+    #: adopts them again)
+    buffer_attributes: tuple[str, ...] = ()
+    #: what the step does with a refused input (the log line of :meth:`input_refused`)
+    refusal_action = "its last valid value is held"
+
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        self._step_warning = None     # set in a step: True (warning logged) or (name, value)
+        self._input_buffer = None     # the C input buffer (numpy view), under the library
         self._units: dict[str, str] = {}
         self._depends: dict[str, tuple[str, ...] | None] = {}
         self._failure: str | None = None
@@ -91,6 +107,7 @@ class AmdSlave(_PythonFmuSlave):
         self._setter_cache: dict = {}
         self._sources: dict[str, tuple[str, int]] = {}
         self._plain_inputs: set[str] = set()     # inputs that are plain attributes
+        self._attribute_outputs: set[str] = set()  # ports read as plain attributes
         self._bridge_log = None     # set by the export library's _Bridge
 
     # -- declaring ports --------------------------------------------------
@@ -128,6 +145,7 @@ class AmdSlave(_PythonFmuSlave):
             if not hasattr(self, name):
                 setattr(self, name, start)
             getter = (lambda n=name: getattr(self, n))
+            self._attribute_outputs.add(name)
         if setter is None and causality in (PARAMETER, INPUT):
             setter = (lambda v, n=name: setattr(self, n, v))
             if causality == INPUT:
@@ -209,9 +227,30 @@ class AmdSlave(_PythonFmuSlave):
             debug=None):
         """Log through the FMI logger: at once under amd-cosim's export library, through
         pythonfmu's queue otherwise."""
+        if status == Fmi2Status.warning:
+            self._step_warning = True
         if self._bridge_log is None:
             return super().log(msg, status, category)
         self._bridge_log(int(status), category, msg)
+
+    def input_refused(self, name: str, value: float) -> None:
+        """Called by the input guard (``amd_guard.InputGuard.bad``) for a refused input:
+        the step ends with fmi2Warning, and with a log line naming ``name`` and ``value``
+        unless the step logs a warning itself."""
+        if self._step_warning is None:
+            self._step_warning = (name, value)
+
+    def _step_warning_line(self, current_time: float) -> None:
+        """The log line of a refused input the step did not log itself."""
+        name, value = self._step_warning
+        self.log(f"{self.instance_name}: t={current_time:.6g} s: input {name} = {value!r} "
+                 f"refused; {self.refusal_action}", Fmi2Status.warning)
+
+    def bind_input_buffer(self, values) -> None:
+        """The export library's input buffer (a numpy view, inputs in declaration order),
+        or None. Its values are the inputs of the coming step; the attributes of the
+        input ports are brought up to date only when a host reads them or the state."""
+        self._input_buffer = values
 
     # -- model description --------------------------------------------------
     def to_xml(self, model_options=dict()) -> Element:
@@ -306,29 +345,45 @@ class AmdSlave(_PythonFmuSlave):
                      Fmi2Status.error)
 
     def do_step(self, current_time: float, step_size: float) -> bool:
+        """pythonfmu's entry point (its library knows no fmi2Warning)."""
+        return self.step_status(current_time, step_size) < _DISCARD
+
+    def step_status(self, current_time: float, step_size: float) -> int:
+        """:meth:`step` as an FMI status: 0 OK, 1 Warning (the step logged a warning or
+        refused an input), 2 Discard (an exception, logged; latched unless the step was
+        refused once)."""
         if self._failure is not None:   # a refused initialisation or call
             self.log(f"{self.instance_name}: cannot step at t={current_time:.6g} s: "
                      f"{self._failure}", Fmi2Status.error)
-            return False
+            return _DISCARD
+        self._step_warning = None
         try:
             self.step(current_time, step_size)
-            return True
         except Exception as exc:
-            if getattr(exc, "transient", False):   # one step refused (amd_guard.InputRefused)
-                self.log(f"{self.instance_name}: t={current_time:.6g} s: {exc}; step "
-                         "discarded, the state is unchanged", Fmi2Status.error)
-                return False
-            self._failure = f"{type(exc).__name__}: {exc}"
-            detail = traceback.format_exc(limit=3)
-            self.log(f"{self.instance_name}: do_step failed at t={current_time:.6g} s: "
-                     f"{self._failure}\n{detail}", Fmi2Status.error)
-            return False
+            self._step_failed(current_time, exc)
+            return _DISCARD
+        warned = self._step_warning
+        if warned is None:
+            return _OK
+        if warned is not True:
+            self._step_warning_line(current_time)
+        return _WARNING
+
+    def _step_failed(self, current_time: float, exc: Exception) -> None:
+        """Log a step's exception; latch the failure unless the step was refused once."""
+        if getattr(exc, "transient", False):   # one step refused (amd_guard.InputRefused)
+            self.log(f"{self.instance_name}: t={current_time:.6g} s: {exc}; step "
+                     "discarded, the state is unchanged", Fmi2Status.error)
+            return
+        self._failure = f"{type(exc).__name__}: {exc}"
+        detail = traceback.format_exc(limit=3)
+        self.log(f"{self.instance_name}: do_step failed at t={current_time:.6g} s: "
+                 f"{self._failure}\n{detail}", Fmi2Status.error)
 
 
 # -- the Python side of amd-cosim's FMI export library (fmus/bridge/amd_fmi2.c) ---------------
 _LOG_FUNCTION = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p,
                                  ctypes.c_char_p)
-_OK, _DISCARD, _ERROR = 0, 2, 3
 
 
 def _c_array(address: int, n: int, ctype, dtype) -> np.ndarray:
@@ -345,7 +400,12 @@ class _Bridge:
     ``fmi2SetReal``/``fmi2GetReal``/``fmi2GetInteger`` on them never enter Python. Each
     entry point first copies the input buffer into the slave's input attributes and, if it
     can change the model, publishes the outputs into the output buffers before returning
-    an FMI status (0 OK, 2 Discard, 3 Error).
+    an FMI status (0 OK, 1 Warning, 2 Discard, 3 Error).
+
+    On the hot path (``do_step``) two things are skipped when the slave allows it: the
+    copy of the inputs into attributes (the slave reads ``bind_input_buffer``'s array;
+    the attributes are refreshed before any other entry point) and the copy of output
+    arrays named in ``buffer_attributes`` (those arrays *are* the output buffer).
     """
 
     def __init__(self, cls, instance_name: str, resources: str, visible: bool,
@@ -392,6 +452,9 @@ class _Bridge:
         self._inputs = inputs
         self._input_names = [v.name for v in inputs]
         self._input_plain = all(v.name in slave._plain_inputs for v in inputs)
+        # the slave reads its inputs from the buffer itself (it overrides bind_input_buffer)
+        self._input_direct = (type(slave).bind_input_buffer is not AmdSlave.bind_input_buffer
+                              and self._input_plain)
         self._reals = order
         self._groups_spec = []
         start = 0
@@ -399,19 +462,43 @@ class _Bridge:
             idx = np.array([slave._sources[v.name][1] for v in group], dtype=np.intp)
             if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
                 idx = slice(int(idx[0]), int(idx[0]) + len(idx))     # a plain slice copy
-            self._groups_spec.append((attr, idx, start, start + len(group)))
+            array = getattr(slave, attr)
+            adopt = (attr in slave.buffer_attributes and idx == slice(0, len(group))
+                     and isinstance(array, np.ndarray) and array.shape == (len(group),)
+                     and array.dtype == np.float64)
+            self._groups_spec.append((attr, idx, start, start + len(group), adopt))
             start += len(group)
         self._others = [(start + j, v.getter) for j, v in enumerate(others)]
         self._int_getters = [v.getter for v in ints]
+        # Integer outputs that are plain attributes: read from the instance dict
+        plain = [v.name for v in ints if v.name in slave._attribute_outputs
+                 and v.name in vars(slave)]
+        self._int_names = plain if len(plain) == len(ints) else None
 
     def _bind(self, reals: np.ndarray, ints: np.ndarray) -> None:
         n_in = len(self._inputs)
+        self._buffer = reals
         self._in = reals[:n_in]
         self._out = reals[n_in:]
         self._int = ints
-        self._groups = [(attr, idx, self._out[a:b]) for attr, idx, a, b in self._groups_spec]
+        self._int_view = memoryview(ints).cast("B").cast("i") if len(ints) else None
+        self._groups, self._adopted = [], []
+        for attr, idx, a, b, adopt in self._groups_spec:
+            (self._adopted if adopt else self._groups).append((attr, idx, self._out[a:b]))
+        self._adopt()
         self._inputs_to_buffer()
+        self._slave.bind_input_buffer(self._in if self._input_direct else None)
         self._publish()
+
+    def _adopt(self) -> None:
+        """Make the slave's ``buffer_attributes`` arrays the output buffer itself (again,
+        after a state restore or reset bound them to new arrays)."""
+        slave = self._slave
+        for attr, _, view in self._adopted:
+            array = getattr(slave, attr)
+            if array is not view:
+                view[:] = array
+                setattr(slave, attr, view)
 
     def layout(self):
         return self._layout
@@ -451,9 +538,16 @@ class _Bridge:
         out = self._out
         for j, getter in self._others:
             out[j] = getter()
-        ints = self._int
-        for j, getter in enumerate(self._int_getters):
-            ints[j] = getter()
+        names = self._int_names
+        if names is not None:
+            if names:
+                values, ints = slave.__dict__, self._int_view
+                for j, name in enumerate(names):
+                    ints[j] = values[name]
+        else:
+            ints = self._int
+            for j, getter in enumerate(self._int_getters):
+                ints[j] = getter()
 
     def _guarded(self, function: str, call, publish: bool = True) -> int:
         try:
@@ -471,13 +565,15 @@ class _Bridge:
     def do_step(self, t: float, h: float) -> int:
         # the hot path: _guarded's steps, inlined
         try:
-            if self._input_plain:
+            if self._input_direct:
+                pass                    # the slave reads the input buffer itself
+            elif self._input_plain:
                 self._slave.__dict__.update(zip(self._input_names, self._in.tolist()))
             else:
                 self._buffer_to_inputs()
-            ok = self._slave.do_step(t, h)
+            status = self._slave.step_status(t, h)
             self._publish()
-            return _OK if ok else _DISCARD
+            return status
         except Exception as exc:
             self._emit(_ERROR, "logStatusError",
                        f"{self._kwargs['instance_name']}: fmi2DoStep: {type(exc).__name__}: {exc}")
@@ -504,7 +600,7 @@ class _Bridge:
     def reset(self) -> int:
         def renew():
             self._new_slave()
-            self._inputs_to_buffer()
+            self._bind(self._buffer, self._int)
             return _OK
         return self._guarded("fmi2Reset", renew)
 
@@ -550,6 +646,7 @@ class _Bridge:
     def set_state(self, state) -> int:
         def restore():
             self._slave._set_fmu_state(state)
+            self._adopt()
             self._inputs_to_buffer()
             return _OK
         return self._guarded("fmi2SetFMUstate", restore)

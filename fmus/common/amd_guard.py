@@ -14,7 +14,8 @@
   FMU documents what it does with them (the plant refuses the step with
   fmi2Discard, the estimator drops the measurement, the controller holds the
   last valid value and goes to its safe mode), always with a log line naming
-  the variable and its value.
+  the variable and its value; a step that went on without the input ends with
+  fmi2Warning (``amd_fmi.AmdSlave.input_refused``).
 * :class:`InputRefused`: raised by ``step`` to refuse one step; the FMI
   support (``amd_fmi``) returns fmi2Discard for that step only, and the FMU
   continues once valid inputs return.
@@ -195,15 +196,19 @@ class InputGuard:
         self.checks = [(n, INPUT_RANGES[n], INPUT_POSITIVE.get(n)) for n in names]
 
     def bad(self):
-        """(name, value) of the first refused input, or None (no allocation when all pass)."""
+        """(name, value) of the first refused input, or None (no allocation when all pass).
+
+        A refusal is reported to the slave (``AmdSlave.input_refused``): the step then
+        ends with fmi2Warning and a log line naming the input and its value (unless the
+        step raises, as the plant does: fmi2Discard)."""
         s = self.slave
         for name, bound, positive in self.checks:
             v = float(getattr(s, name))
-            if not (abs(v) <= bound):               # NaN fails too
-                return name, v
-            if positive is True and not v > 0:
-                return name, v
-            if positive is False and v < 0:
+            if not (abs(v) <= bound) or (positive is True and not v > 0) or (
+                    positive is False and v < 0):           # NaN fails the first test
+                report = getattr(s, "input_refused", None)
+                if report is not None:
+                    report(name, v)
                 return name, v
         return None
 

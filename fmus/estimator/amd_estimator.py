@@ -21,6 +21,7 @@ Timing (``measurement_timing``; docs/estimator.md):
   filter predicts over that previous step and updates, so the outputs are
   estimates at t_k, one step behind the communication point.
 """
+import math
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +33,13 @@ from amd_estimator_fmi import (INPUT, OUTPUT, PARAMETER, declare_model_parameter
 from amd_estimator_guard import INPUT_RANGES, InputGuard, check_parameters
 
 core = import_core(Path(__file__).parent, "amd_estimator_physics")
+
+_INPUTS = ("measured_acceleration_1", "measured_acceleration_2", "measured_acceleration_3",
+           "measured_damper_acceleration", "a_g", "U")
+# the guard's ranges (amd_guard.INPUT_RANGES; none of these inputs has a sign rule)
+_ACC_RANGE = INPUT_RANGES["measured_acceleration_1"]
+_AG_RANGE, _U_RANGE = INPUT_RANGES["a_g"], INPUT_RANGES["U"]
+assert all(INPUT_RANGES[n] == _ACC_RANGE for n in _INPUTS[:4])
 
 _STATE_PORTS = (
     [(f"est_displacement_{i}", "m", f"estimated x_{i}") for i in (1, 2, 3)]
@@ -66,6 +74,9 @@ class AmdEstimator(Fmi2Slave):
 
     description = ("Modified (eq. 18 pseudo-observation) or acceleration-only UKF estimating "
                    "the states and k_1..k_3, alpha, A, beta, gamma of the Bouc-Wen frame")
+    buffer_attributes = ("_out", "_alarm")     # amd_fmi: outputs written in place
+    refusal_action = ("prediction only (the measurement dropped, a_g and U at their last "
+                      "valid values)")
     state_attributes = ("_ukf", "_first", "_previous_inputs", "_out", "_acc", "health",
                         "health_steps", "health_seen", "_monitor", "_alarm", "health_reason",
                         "_alarm_at", "_refused_logged", "_failed_outputs")
@@ -148,7 +159,7 @@ class AmdEstimator(Fmi2Slave):
                 ("health_alarm_at", "time of the first health alarm (-1: none so far)"))):
             self.port(name, OUTPUT, unit="s" if name.endswith("_at") else "1",
                       start=-1.0 if name.endswith("_at") else 0.0, description=text,
-                      getter=(lambda j=j: self._alarm[j]), depends_on=())
+                      source=("_alarm", j), depends_on=())
         self.health_reason = 0
         self.port("health_reason", OUTPUT, int, start=0, depends_on=(),
                   description="bits of the failed health tests: 1 windowed NIS, 2 covariance, "
@@ -158,9 +169,9 @@ class AmdEstimator(Fmi2Slave):
         self._alarm_at = -1.0
         self._refused_logged = False
         self._failed_outputs = None
-        self._guard = InputGuard(self, ("measured_acceleration_1", "measured_acceleration_2",
-                                        "measured_acceleration_3", "measured_damper_acceleration",
-                                        "a_g", "U"))
+        self._guard = InputGuard(self, _INPUTS)
+        self._input_view = self._acc_view = None     # bind_input_buffer
+        self._timing_end = True
         self._ukf = None
         self._first = True
         self._acc = np.zeros(4)
@@ -191,22 +202,65 @@ class AmdEstimator(Fmi2Slave):
             nominal=[self._ukf.nominal[p] for p in core.PARAMETER_NAMES],
             n_exponent=model.structure.n)
         self._first = True
+        self._timing_end = self.measurement_timing == "end"
         self._previous_inputs = (0.0, 0.0)
         self.health_steps = self.health_seen = 0
         self._refresh()
 
-    def _refresh(self):
-        """Write the outputs (layout: 11 states, 7 parameters, their stds, z^e, nis)."""
-        self._ukf.outputs(self._out)
+    def _refresh(self) -> int:
+        """Write the outputs (layout: 11 states, 7 parameters, their stds, z^e, nis);
+        returns the index of the first non-finite one, -1 if all are finite."""
+        j = self._ukf.outputs(self._out)
         h = int(self._ukf.health)
         self.health = h
         if h:
             self.health_steps += 1
             self.health_seen |= h
+        return j
+
+    def bind_input_buffer(self, values):
+        """Under amd-cosim's export library: the inputs are read from its buffer, and the
+        four accelerations are handed to the filter as a view of it (no copy)."""
+        super().bind_input_buffer(values)
+        if values is None:
+            self._input_view = self._acc_view = None
+            return
+        names = [v.name for v in self.vars.values() if v.causality.name == "input"]
+        if tuple(names) != _INPUTS:
+            raise RuntimeError(f"estimator inputs {names} are not in the order {_INPUTS}")
+        self._input_view = memoryview(values).cast("B").cast("d")
+        self._acc_view = values[:4]
 
     def step(self, current_time, step_size):
         if self._failed_outputs is not None:
             raise FloatingPointError(self._failed_outputs)
+        view = self._input_view
+        if view is not None:
+            a1, a2, a3, a4, a_g, U = view
+        else:
+            a1, a2, a3, a4 = (self.measured_acceleration_1, self.measured_acceleration_2,
+                              self.measured_acceleration_3, self.measured_damper_acceleration)
+            a_g, U = float(self.a_g), float(self.U)
+        if (self._timing_end and abs(a1) <= _ACC_RANGE and abs(a2) <= _ACC_RANGE
+                and abs(a3) <= _ACC_RANGE and abs(a4) <= _ACC_RANGE and abs(a_g) <= _AG_RANGE
+                and abs(U) <= _U_RANGE):
+            # the common case: every input admissible (InputGuard.bad() is None), timing end
+            self._refused_logged = False
+            ukf = self._ukf
+            dof = ukf.n_acc + (3 if ukf.n_z and ukf._has_z else 0)
+            if view is not None:
+                acc = self._acc_view
+            else:
+                acc = self._acc
+                acc[0], acc[1], acc[2], acc[3] = a1, a2, a3, a4
+            ukf.step(acc, a_g, U, step_size)
+            self._finish(current_time, step_size, dof, None)
+            return
+        if view is not None:      # the guard and the general path read the attributes
+            self.__dict__.update(zip(_INPUTS, (a1, a2, a3, a4, a_g, U)))
+        self._general_step(current_time, step_size)
+
+    def _general_step(self, current_time, step_size):
         acc = self._acc
         acc[0] = self.measured_acceleration_1
         acc[1] = self.measured_acceleration_2
@@ -217,9 +271,7 @@ class AmdEstimator(Fmi2Slave):
         if bad is not None:
             # documented behaviour: a non-finite or out-of-range input is dropped like a
             # missing measurement (prediction only with the last valid a_g, U; flag 8)
-            for j, name in enumerate(("measured_acceleration_1", "measured_acceleration_2",
-                                      "measured_acceleration_3",
-                                      "measured_damper_acceleration")):
+            for j, name in enumerate(_INPUTS[:4]):
                 if not abs(acc[j]) <= INPUT_RANGES[name]:
                     acc[j] = np.nan
             if not abs(a_g) <= INPUT_RANGES["a_g"]:
@@ -247,28 +299,39 @@ class AmdEstimator(Fmi2Slave):
             self._previous_inputs = (a_g, U)
         elif not self._first:            # replay; at t_0 there is nothing to do yet
             ukf.step(acc, a_g, U, step_size)
-        refused = bool(ukf.health & core.HEALTH_MEASUREMENT_REFUSED)
+        self._finish(current_time, step_size, dof, bad)
+
+    def _finish(self, current_time, step_size, dof, bad):
+        """After the filter's step: outputs, health flags, the health monitor, its alarm
+        outputs, and the non-finite estimate check."""
+        ukf = self._ukf
+        health = ukf.health
+        refused = bool(health & core.HEALTH_MEASUREMENT_REFUSED)
         if refused and bad is None:
             self.log(f"{self.instance_name}: t={current_time:.6g} s: non-finite measurement "
                      "or input refused, prediction only", Fmi2Status.warning)
         self._first = False
-        self._refresh()
         out = self._out
-        bits = self._monitor.update(ukf.nis, dof, refused,
-                                    bool(ukf.health & core.HEALTH_COVARIANCE_REPAIRED),
-                                    ukf.x, ukf.P, out[11:18])
+        monitor = self._monitor
+        j, bits = ukf.outputs_and_health(out, monitor, dof, refused,
+                                         bool(health & core.HEALTH_COVARIANCE_REPAIRED))
+        self.health = health
+        if health:
+            self.health_steps += 1
+            self.health_seen |= health
         t_end = current_time + step_size
         if bits and self._alarm_at < 0:
             self._alarm_at = t_end
             self.log(f"{self.instance_name}: t={t_end:.6g} s: health alarm: "
                      f"{core.health.describe_alarm(bits)} (NIS statistic "
-                     f"{self._monitor.statistic:.3g})", Fmi2Status.warning)
-        self._alarm[0] = 1.0 if bits else 0.0
-        self._alarm[1] = self._monitor.statistic if np.isfinite(self._monitor.statistic) else 0.0
-        self._alarm[2] = self._alarm_at
-        self.health_reason = int(bits)
-        if not np.all(np.isfinite(out)):
-            j = int(np.argmax(~np.isfinite(out)))
+                     f"{monitor.statistic:.3g})", Fmi2Status.warning)
+        alarm = self._alarm
+        statistic = monitor.statistic
+        alarm[0] = 1.0 if bits else 0.0
+        alarm[1] = statistic if math.isfinite(statistic) else 0.0
+        alarm[2] = self._alarm_at
+        self.health_reason = bits
+        if j >= 0:
             self._failed_outputs = (f"the estimate became non-finite at t={t_end:.6g} s "
                                     f"(output {j} = {out[j]!r}); restore a saved FMU state")
             out[~np.isfinite(out)] = 0.0
