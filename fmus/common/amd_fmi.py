@@ -95,11 +95,15 @@ class AmdSlave(_PythonFmuSlave):
     buffer_attributes: tuple[str, ...] = ()
     #: what the step does with a refused input (the log line of :meth:`input_refused`)
     refusal_action = "its last valid value is held"
+    #: all the input ports, in declaration order, if :meth:`step` reads them from
+    #: ``self._input_view`` when it is not None (under the export library: a memoryview of
+    #: its input buffer; the attributes are then refreshed only for the other entry points)
+    direct_inputs: tuple[str, ...] = ()
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self._step_warning = None     # set in a step: True (warning logged) or (name, value)
-        self._input_buffer = None     # the C input buffer (numpy view), under the library
+        self._input_view = None       # the C input buffer (direct_inputs), under the library
         self._units: dict[str, str] = {}
         self._depends: dict[str, tuple[str, ...] | None] = {}
         self._failure: str | None = None
@@ -247,10 +251,16 @@ class AmdSlave(_PythonFmuSlave):
                  f"refused; {self.refusal_action}", Fmi2Status.warning)
 
     def bind_input_buffer(self, values) -> None:
-        """The export library's input buffer (a numpy view, inputs in declaration order),
-        or None. Its values are the inputs of the coming step; the attributes of the
-        input ports are brought up to date only when a host reads them or the state."""
-        self._input_buffer = values
+        """The export library's input buffer (a numpy view, inputs in declaration order;
+        only for a slave with :attr:`direct_inputs`), or None."""
+        if values is None:
+            self._input_view = None
+            return
+        names = tuple(v.name for v in self.vars.values() if v.causality == Fmi2Causality.input)
+        if names != tuple(self.direct_inputs):
+            raise RuntimeError(f"{type(self).__name__}.direct_inputs {self.direct_inputs} "
+                               f"are not its inputs {names}")
+        self._input_view = memoryview(values).cast("B").cast("d")
 
     # -- model description --------------------------------------------------
     def to_xml(self, model_options=dict()) -> Element:
@@ -452,9 +462,8 @@ class _Bridge:
         self._inputs = inputs
         self._input_names = [v.name for v in inputs]
         self._input_plain = all(v.name in slave._plain_inputs for v in inputs)
-        # the slave reads its inputs from the buffer itself (it overrides bind_input_buffer)
-        self._input_direct = (type(slave).bind_input_buffer is not AmdSlave.bind_input_buffer
-                              and self._input_plain)
+        # the slave reads its inputs from the buffer itself
+        self._input_direct = bool(slave.direct_inputs) and self._input_plain
         self._reals = order
         self._groups_spec = []
         start = 0

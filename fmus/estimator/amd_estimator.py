@@ -75,6 +75,7 @@ class AmdEstimator(Fmi2Slave):
     description = ("Modified (eq. 18 pseudo-observation) or acceleration-only UKF estimating "
                    "the states and k_1..k_3, alpha, A, beta, gamma of the Bouc-Wen frame")
     buffer_attributes = ("_out", "_alarm")     # amd_fmi: outputs written in place
+    direct_inputs = _INPUTS
     refusal_action = ("prediction only (the measurement dropped, a_g and U at their last "
                       "valid values)")
     state_attributes = ("_ukf", "_first", "_previous_inputs", "_out", "_acc", "health",
@@ -170,7 +171,7 @@ class AmdEstimator(Fmi2Slave):
         self._refused_logged = False
         self._failed_outputs = None
         self._guard = InputGuard(self, _INPUTS)
-        self._input_view = self._acc_view = None     # bind_input_buffer
+        self._acc_view = None      # bind_input_buffer
         self._timing_end = True
         self._ukf = None
         self._first = True
@@ -222,14 +223,7 @@ class AmdEstimator(Fmi2Slave):
         """Under amd-cosim's export library: the inputs are read from its buffer, and the
         four accelerations are handed to the filter as a view of it (no copy)."""
         super().bind_input_buffer(values)
-        if values is None:
-            self._input_view = self._acc_view = None
-            return
-        names = [v.name for v in self.vars.values() if v.causality.name == "input"]
-        if tuple(names) != _INPUTS:
-            raise RuntimeError(f"estimator inputs {names} are not in the order {_INPUTS}")
-        self._input_view = memoryview(values).cast("B").cast("d")
-        self._acc_view = values[:4]
+        self._acc_view = None if values is None else values[:4]
 
     def step(self, current_time, step_size):
         if self._failed_outputs is not None:

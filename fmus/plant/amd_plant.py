@@ -25,7 +25,7 @@ from pythonfmu.enums import Fmi2Status
 from amd_plant_fmi import AmdSlave as Fmi2Slave
 from amd_plant_fmi import (CALCULATED, INPUT, OUTPUT, PARAMETER, declare_model_parameters,
                            import_core, model_from_parameters)
-from amd_plant_guard import InputGuard, InputRefused, check_parameters
+from amd_plant_guard import INPUT_RANGES, InputGuard, InputRefused, check_parameters
 
 core = import_core(Path(__file__).parent, "amd_plant_physics")
 
@@ -98,6 +98,8 @@ _ACTUATOR_PARAMETERS = (
 
 
 _MEASURED = core.RESPONSE["measured_acceleration"]
+# the guard's ranges of the inputs (amd_guard; neither has a sign rule)
+_AG_RANGE, _U_RANGE = INPUT_RANGES["a_g"], INPUT_RANGES["U"]
 
 
 class AmdPlant(Fmi2Slave):
@@ -105,6 +107,7 @@ class AmdPlant(Fmi2Slave):
 
     description = ("3-story Bouc-Wen shear frame with a mass damper on floor 3 "
                    "(none, locked, tmd or amd), driven by a_g and the actuator force U")
+    direct_inputs = ("a_g", "U")       # amd_fmi: read from the input buffer in step
     state_attributes = ("_sim", "_response", "_derived", "_faults", "_U_applied",
                         "faults_active", "faults_acted")
 
@@ -200,14 +203,21 @@ class AmdPlant(Fmi2Slave):
         self._derived.update(m_a=model.damper.m_a, k_a=model.damper.k_a, c_a=model.damper.c_a)
 
     def step(self, current_time, step_size):
-        bad = self._guard.bad()
-        if bad is not None:                 # refused before anything changes
-            raise InputRefused(self._guard.message(*bad))
-        U = float(self.U)
+        view = self._input_view
+        if view is not None:
+            a_g, U = view
+        else:
+            a_g, U = float(self.a_g), float(self.U)
+        if not (abs(a_g) <= _AG_RANGE and abs(U) <= _U_RANGE):   # InputGuard's test
+            if view is not None:
+                self.a_g, self.U = a_g, U
+            bad = self._guard.bad()
+            if bad is not None:                 # refused before anything changes
+                raise InputRefused(self._guard.message(*bad))
         faults = self._faults
         if faults.enabled:
             U = faults.actuate(current_time, U, step_size)
-        self._sim.step(float(self.a_g), U, step_size)
+        self._sim.step(a_g, U, step_size)
         self._U_applied = U if self._sim.config == 3 else 0.0
         if faults.enabled:
             faults.corrupt_measurements(current_time + step_size,
