@@ -259,9 +259,12 @@ class Component:
             combined[ri] = rv
             combined[ii] = iv
 
-    def do_step(self, t: float, h: float) -> None:
+    def do_step(self, t: float, h: float) -> int:
+        """fmi2DoStep; returns its status, 0 (OK) or 1 (Warning), or raises FmiCallError."""
         self._time = t
-        self._check("fmi2DoStep", self._do_step(self.slave.component, t, h, 1))
+        status = self._do_step(self.slave.component, t, h, 1)
+        self._check("fmi2DoStep", status)
+        return status
 
     # -- FMU state ---------------------------------------------------------------
     def get_state(self):
