@@ -231,7 +231,7 @@ class Master:
                                        "(AMD_COSIM_CC, gcc, cc)")
         self.loop_used = "c" if kernel is not None else "python"
         clock = _time.perf_counter
-        wall0 = _time.perf_counter()
+        wall0, cpu0 = _time.perf_counter(), _time.process_time()
         k = 0
         stopped = None
         report_every = max(1, n_steps // 20)
@@ -316,6 +316,7 @@ class Master:
         done = n_steps if stopped is None else stopped[0]
         extra = {"step_time_s": {c.name: step_times[i, :done] for i, c in enumerate(comps)},
                  "final": final_values, "loop": self.loop_used,
+                 "cpu_s": _time.process_time() - cpu0,     # the loop's CPU (with terminate)
                  "units": {f"{c.name}.{n}": c.variable(n).unit or "" for c in comps
                            for n in self.record[c.name]}}
         if stopped is not None:
