@@ -398,17 +398,39 @@ def test_the_c_loop_stops_at_a_failing_step_like_the_python_loop(fmu_dir, elcent
 
 
 @needs_gcc
-def test_the_readme_bridge_benchmark_runs(tmp_path):
-    """`python benchmarks/bench_bridge.py` as the README shows it (from the repository root);
-    a benchmark: only its output's shape is checked, never a time."""
+def _bench_bridge(args: str):
     repo = Path(__file__).resolve().parents[1]
-    p = subprocess.run("python benchmarks/bench_bridge.py", shell=True, cwd=repo,
+    p = subprocess.run(f"python benchmarks/bench_bridge.py{args}", shell=True, cwd=repo,
                        capture_output=True, text=True, timeout=1200,
                        env=dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}"
                                                  f"{os.environ.get('PATH', '')}"))
     assert p.returncode == 0, p.stderr[-3000:]
-    rows = json.loads(p.stdout.strip().splitlines()[-1])
+    summary = json.loads(p.stdout.strip().splitlines()[-1])
+    rows = summary["per_call"]
     assert set(rows) == {"plant", "estimator", "controller"}
     for r in rows.values():
         for key in ("set_real_ns", "get_real_ns", "do_step_us", "slave_do_step_us"):
             assert np.isfinite(r[key]) and r[key] > 0, key
+        assert r["bridge_per_do_step_us"] == r["c_side_per_do_step_us"] + r["python_io_us"]
+    return p.stdout, summary
+
+
+def test_the_readme_bridge_benchmark_runs(tmp_path):
+    """`python benchmarks/bench_bridge.py --no-loop` as the README shows it (from the
+    repository root); a benchmark: only its output's shape is checked, never a time."""
+    out, summary = _bench_bridge(" --no-loop")
+    assert "loop" not in summary and "bridge per fmi2DoStep" in out
+
+
+def test_the_bridge_benchmark_prints_every_figure_of_the_issue():
+    """Without --no-loop (here on short runs): the UKF step, the FMU loop against the same
+    loop in-process, and the table against the aims, consistent with the JSON."""
+    out, s = _bench_bridge(" --calls 2000 --duration 0.3 --repeat 1 --ukf-steps 200")
+    assert 0 < s["ukf_step_us"]["median"] <= s["ukf_step_us"]["p99"]
+    loop = s["loop"]
+    assert loop["steps"] == 300 and loop["repeat"] == 1
+    assert loop["fmi_cost_ratio"] == loop["fmu_loop"]["master_loop_s"] / loop["inprocess_loop"]["wall_s"]
+    for text in ("UKF step in-process, median / p99", "master's own work per communication step",
+                 "0.3 s run through the three FMUs", "ratio FMU loop / in-process loop",
+                 "load average at start"):
+        assert text in out, text
