@@ -38,6 +38,15 @@ ENERGY_NAMES = ("input", "actuator", "kinetic", "elastic", "viscous", "hystereti
 
 
 @njit(cache=True)
+def _finite_sum(x):
+    """Whether the sum of x is finite (x.sum() costs about 1 us a step from Python)."""
+    total = 0.0
+    for v in x:
+        total += v
+    return math.isfinite(total)
+
+
+@njit(cache=True)
 def _response_row(x, energy, a_g, U, p, config, noise, xdot, out):
     """Fill the :data:`RESPONSE` vector ``out`` for one state (no allocation)."""
     _derivative_row(x, a_g, U, p, config, xdot)
@@ -180,7 +189,7 @@ class PlantSimulator:
         self.a_g, self.U = float(a_g), float(U)
         self._integrator.step(self.x, self.a_g, self.U, self.p, dt, self.energy)
         self.steps_taken += 1
-        if not math.isfinite(float(self.x.sum())):
+        if not _finite_sum(self.x):
             raise FloatingPointError(
                 f"the plant state became non-finite at step {self.steps_taken}")
         self._update_response()
