@@ -396,6 +396,16 @@ _LOG_FUNCTION = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_int, ctypes.c_c
                                  ctypes.c_char_p)
 
 
+def _doubles(array, index=slice(None)):
+    """A memoryview of ``array[index]`` as C doubles, or None if it is not a contiguous
+    float64 array (numpy's slice assignment is then used)."""
+    if not (isinstance(array, np.ndarray) and array.dtype == np.float64 and array.ndim == 1
+            and array.flags.c_contiguous):
+        return None
+    part = array[index]
+    return memoryview(part).cast("B").cast("d") if part.flags.c_contiguous else None
+
+
 def _c_array(address: int, n: int, ctype, dtype) -> np.ndarray:
     """A numpy view of n values at a C address (memory owned by the export library)."""
     if n == 0:
@@ -493,7 +503,11 @@ class _Bridge:
         self._int_view = memoryview(ints).cast("B").cast("i") if len(ints) else None
         self._groups, self._adopted = [], []
         for attr, idx, a, b, adopt in self._groups_spec:
-            (self._adopted if adopt else self._groups).append((attr, idx, self._out[a:b]))
+            if adopt:
+                self._adopted.append((attr, idx, self._out[a:b]))
+            else:    # [attr, idx, buffer view, its memoryview, source array, its memoryview]
+                self._groups.append([attr, idx, self._out[a:b], _doubles(self._out[a:b]),
+                                     None, None])
         self._adopt()
         self._inputs_to_buffer()
         self._slave.bind_input_buffer(self._in if self._input_direct else None)
@@ -539,11 +553,18 @@ class _Bridge:
 
     def _publish(self) -> None:
         slave = self._slave
-        for attr, idx, view in self._groups:
-            if type(idx) is slice:
-                view[:] = getattr(slave, attr)[idx]
+        for group in self._groups:
+            attr, idx, view, view_mv, source, source_mv = group
+            array = getattr(slave, attr)
+            if type(idx) is not slice:
+                np.take(array, idx, out=view)
+                continue
+            if array is not source:      # a new source array: its memoryview, if it has one
+                group[4], group[5] = array, source_mv = array, _doubles(array, idx)
+            if source_mv is not None:
+                view_mv[:] = source_mv   # a memoryview copy: a third of numpy's cost
             else:
-                np.take(getattr(slave, attr), idx, out=view)
+                view[:] = array[idx]
         out = self._out
         for j, getter in self._others:
             out[j] = getter()
