@@ -18,8 +18,8 @@ outputs published) over the same steps (the C side's cost is the difference), th
 _Bridge.do_step and the slave's do_step alone in adjacent batches (a step's cost depends
 on the filter's state): the inputs in and outputs out. The bridge's cost per doStep is
 the sum of the two.
-Figures are medians of batch means (loops: the best of the repetitions); say how loaded
-the machine was when quoting them (the load average is printed).
+Figures are medians of batch means, each the best of ``--repeat`` runs (so are the
+loops'); say how loaded the machine was when quoting them (the load average is printed).
 """
 import argparse
 import json
@@ -108,16 +108,23 @@ def main():
             ins = [v.valueReference for v in md.modelVariables if v.causality == "input"]
             outs = [var[n].valueReference for n in recorded if var[n].type == "Real"]
             lib = unzip / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
-            p = subprocess.run([str(host), str(lib), (unzip / "resources").as_uri(), md.guid,
-                                str(args.calls), ",".join(map(str, ins)), ",".join(map(str, outs))],
-                               capture_output=True, text=True, check=True)
-            c = json.loads(p.stdout)
             src = build.FMUS[name]
             env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-            p = subprocess.run([sys.executable, "-c", _PYTHON_WORK, str(unzip / "resources"),
-                                src.module, src.fmi_module, str(c["steps"])],
-                               capture_output=True, text=True, check=True, env=env)
-            c.update(json.loads(p.stdout))
+            hosts, children = [], []
+            for _ in range(args.repeat):     # the C host and the Python child in turn
+                p = subprocess.run([str(host), str(lib), (unzip / "resources").as_uri(), md.guid,
+                                    str(args.calls), ",".join(map(str, ins)),
+                                    ",".join(map(str, outs))],
+                                   capture_output=True, text=True, check=True)
+                hosts.append(json.loads(p.stdout))
+                p = subprocess.run([sys.executable, "-c", _PYTHON_WORK, str(unzip / "resources"),
+                                    src.module, src.fmi_module, str(hosts[-1]["steps"])],
+                                   capture_output=True, text=True, check=True, env=env)
+                children.append(json.loads(p.stdout))
+            # each figure the best of the repetitions (the least disturbed by other work)
+            c = {k: (min(h[k] for h in hosts) if k.endswith(("_ns", "_us")) else v)
+                 for k, v in hosts[0].items()}
+            c.update({k: min(ch[k] for ch in children) for k in children[0]})
             c["c_side_per_do_step_us"] = c["do_step_us"] - c["python_do_step_us"]
             c["bridge_per_do_step_us"] = c["c_side_per_do_step_us"] + c["python_io_us"]
             rows[name] = c
