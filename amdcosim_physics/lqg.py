@@ -94,12 +94,14 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .actuator import check_limits, limit_force
-from .dynamics import PlantModel, njit, state_derivative
+from .actuator import SAT_STROKE, check_limits, limit_force
+from .dynamics import _SMAX, PlantModel, njit, state_derivative
 from .modal import natural_frequencies
 from .parameters import Configuration, ParameterError
 
 G = 9.80665
+#: the braking guard's reserve for the stroke observer's noise, in standard deviations
+STROKE_RESERVE_SIGMAS = 6.0
 N_LINEAR = 8
 N_MEASUREMENTS = 4
 #: drift operator: y = DRIFT @ q (interstory drifts from the floor displacements)
@@ -123,10 +125,21 @@ class LinearModel:
     D_g: np.ndarray
 
 
-def linear_model(model: PlantModel) -> LinearModel:
-    """The frame with its damper at the pre-yield stiffness, from the core's right-hand side."""
+def linear_model(model: PlantModel, stiffness_ratio: float = 1.0) -> LinearModel:
+    """The frame with its damper, from the core's right-hand side (module doc).
+
+    ``stiffness_ratio`` rho: the design point. 1 (the default): the pre-yield stiffness
+    derived in the module doc. rho < 1: every story's stiffness is rho x the pre-yield one
+    (an equivalent-linear, secant stiffness for a frame that yields; the post-yield
+    tangent is alpha_i / (alpha_i + (1 - alpha_i) A_i)): the columns of x_1..x_3 hold the
+    story stiffnesses only (the damper's spring acts on x_4), so they are scaled by rho.
+    """
+    if not (math.isfinite(stiffness_ratio) and 0 < stiffness_ratio <= 1):
+        raise ParameterError(f"design_stiffness_ratio = {stiffness_ratio!r}: must be in (0, 1] "
+                             "(1: the pre-yield stiffness)")
     s = model.structure
     p = model.parameters()
+    p[_SMAX] = 0.0                  # end-stops (if any) act beyond the stroke limit, not here
     config = Configuration.AMD.code
     # lift q to the full state: z_i = A_i y_i / Dy_i (the pre-yield branch of eq. 6b)
     lift = np.zeros((11, N_LINEAR))
@@ -134,6 +147,7 @@ def linear_model(model: PlantModel) -> LinearModel:
     lift[8:11] = (s.A / s.Dy)[:, None] * DRIFT
     A = np.column_stack([state_derivative(lift[:, j], 0.0, 0.0, p, config)[:N_LINEAR]
                          for j in range(N_LINEAR)])
+    A[4:8, 0:3] *= stiffness_ratio
     zero = np.zeros(11)
     B_u = state_derivative(zero, 0.0, 1.0, p, config)[:N_LINEAR]
     B_g = state_derivative(zero, 1.0, 0.0, p, config)[:N_LINEAR]
@@ -222,13 +236,20 @@ class LQGWeights:
     noise_rms: float = 0.05             # m/s2: the plant's sensor noise per sample
     ground_filter_frequency: float = 0.0    # omega_g, rad/s: Kanai-Tajimi a_g; 0: white a_g
     ground_filter_damping: float = 0.6      # zeta_g of the Kanai-Tajimi filter
+    #: design point: the story stiffness of the linear model as a fraction of the
+    #: pre-yield one (1: pre-yield; alpha / (alpha + (1 - alpha) A): post-yield)
+    design_stiffness_ratio: float = 1.0
+    acceleration_weight: float = 0.0    # q_a on sum_i (absolute floor acceleration_i / g)^2
+    #: braking stroke guard (:meth:`LQGController.brake`): brake once stopping the damper
+    #: before the stroke limit needs this fraction of the force limit's deceleration; 0: off
+    stroke_brake: float = 0.7
 
     def validate(self) -> "LQGWeights":
         for name, v in asdict(self).items():
             if not math.isfinite(v):
                 raise ParameterError(f"{name} = {v!r} is not a finite number")
         names = [f"drift_weight_{i}" for i in (1, 2, 3)] + ["velocity_weight", "stroke_weight"]
-        for name in names:
+        for name in names + ["acceleration_weight"]:
             if getattr(self, name) < 0:
                 raise ParameterError(f"{name} = {getattr(self, name)!r}: must be >= 0")
         if sum(getattr(self, n) for n in names) <= 0:
@@ -241,6 +262,12 @@ class LQGWeights:
         if not self.ground_filter_damping > 0:
             raise ParameterError(f"ground_filter_damping = {self.ground_filter_damping!r}: "
                                  "must be > 0")
+        if not 0 <= self.stroke_brake < 1:
+            raise ParameterError(f"stroke_brake = {self.stroke_brake!r}: must be in [0, 1) "
+                                 "(0: no braking guard)")
+        if not 0 < self.design_stiffness_ratio <= 1:
+            raise ParameterError(f"design_stiffness_ratio = {self.design_stiffness_ratio!r}: "
+                                 "must be in (0, 1] (1: the pre-yield stiffness)")
         if not self.noise_rms > 0:
             raise ParameterError(f"noise_rms = {self.noise_rms!r}: the Kalman filter needs "
                                  "a sensor noise > 0 (m/s2)")
@@ -291,7 +318,7 @@ def design_lqg(model: PlantModel, weights: LQGWeights, h: float) -> LQGDesign:
     weights.validate()
     if not (math.isfinite(h) and h > 0):
         raise ParameterError(f"step = {h!r}: the design step must be > 0 (s)")
-    lin = linear_model(model)
+    lin = linear_model(model, weights.design_stiffness_ratio)
     A, B_u, G_w, C = design_model(lin, weights)
     n = A.shape[0]
     A_d, B_d, Q_d = _sampled(A, B_u, G_w, weights.ground_intensity, h)
@@ -302,8 +329,14 @@ def design_lqg(model: PlantModel, weights: LQGWeights, h: float) -> LQGDesign:
     Q = np.zeros((n, n))
     Q[:N_LINEAR, :N_LINEAR] = state_weight(model, weights) * h
     Rr = np.array([[h]])
-    P = solve_discrete_are(A_d, Bs, Q, Rr)
-    Ks = np.linalg.solve(Rr + Bs.T @ P @ Bs, Bs.T @ P @ A_d)
+    # absolute floor accelerations a = C_3 q + D_3 U (with U: a cross term N)
+    qa = weights.acceleration_weight * h / G ** 2
+    Ca, Da = C[:3], (lin.D_u[:3] * W)[:, None]
+    Q += qa * Ca.T @ Ca
+    N = qa * Ca.T @ Da
+    Rr += qa * Da.T @ Da
+    P = solve_discrete_are(A_d, Bs, Q, Rr, s=N)
+    Ks = np.linalg.solve(Rr + Bs.T @ P @ Bs, Bs.T @ P @ A_d + N.T)
     K = (W * Ks).ravel()
     R = np.eye(N_MEASUREMENTS) * weights.noise_rms ** 2
     Pm = solve_discrete_are(A_d.T, C.T, Q_d, R)
@@ -362,6 +395,25 @@ class LQGController:
         self.force_limit = float(force_limit)
         self.stroke_limit = float(stroke_limit)
         self._k_a, self._c_a = float(nominal.damper.k_a), float(nominal.damper.c_a)
+        self._m_a = float(nominal.damper.m_a)
+        # braking guard: measured ddx_4 = y_4 - y_3 with the held U, and its sensitivity to U
+        self._relative_acc = 0.0
+        self._u_held = 0.0
+        self._b4 = float(d.linear.D_u[3] - d.linear.D_u[2])
+        # the damper's own stroke observer (:meth:`observe_stroke`)
+        self._decay = math.exp(-self._k_a * self.h / self._c_a)
+        self.stroke = 0.0
+        self.stroke_rate = 0.0
+        self._f_prev = 0.0
+        # its error from the sensor noise: x' = e x + c_1 n_1 + c_0 n_0 with f's noise n
+        # (m_a noise_rms per sample): variance (c_1^2 + (c_0 + e c_1)^2 / (1 - e^2)) sigma_n^2;
+        # the braking guard keeps STROKE_RESERVE_SIGMAS of it in reserve
+        lam_h = self._k_a * self.h / self._c_a
+        c1 = (1.0 - (1.0 - self._decay) / lam_h) / self._k_a
+        c0 = (-self._decay + (1.0 - self._decay) / lam_h) / self._k_a
+        self.stroke_error_rms = weights.noise_rms * self._m_a * math.sqrt(
+            c1 ** 2 + (c0 + self._decay * c1) ** 2 / (1.0 - self._decay ** 2))
+        self.stroke_reserve = STROKE_RESERVE_SIGMAS * self.stroke_error_rms
         self._C = np.ascontiguousarray(d.C)
         self._D_u = np.ascontiguousarray(d.linear.D_u)
         self._L = np.ascontiguousarray(d.L)
@@ -380,7 +432,10 @@ class LQGController:
     def step(self, y: np.ndarray) -> float:
         """Update with y_k+1 (4 values, m/s2), compute and limit U_k+1, predict; returns U."""
         u_prev = self.U
+        self._u_held = u_prev
         if math.isfinite(y[0] + y[1] + y[2] + y[3]):
+            self._relative_acc = float(y[3] - y[2])
+            self.observe_stroke(float(y[3]), u_prev)
             U = _update(self.x_pred, y, u_prev, self._C, self._D_u, self._L, self._K,
                         self.x_filt, self._innov)
         else:                                    # refused: keep the prediction
@@ -400,7 +455,71 @@ class LQGController:
             self.U = 0.0
             self.saturation = 0
             return 0.0
-        U, self.saturation = limit_force(U_unlimited, self.x_filt[3], self.x_filt[7], self._k_a,
+        U, brake = self.brake(U_unlimited)
+        U, self.saturation = limit_force(U, self.x_filt[3], self.x_filt[7], self._k_a,
                                          self._c_a, self.force_limit, self.stroke_limit)
+        self.saturation |= brake
         self.U = U
         return U
+
+    def observe_stroke(self, damper_acceleration: float, U_held: float) -> None:
+        """The stroke from the damper's own equation of motion, free of the frame's model.
+
+        The damper mass's absolute acceleration y_4 gives its spring and dashpot force,
+        f = k_a x_4 + c_a dx_4 = U - m_a y_4 (U the force that acted), so x_4 follows
+        c_a dx_4 + k_a x_4 = f: a stable first-order filter of f (time constant
+        lambda^-1 = c_a / k_a), integrated exactly for f linear over the step (f_0 to f_1,
+        slope s = (f_1 - f_0) / h): x_4 <- f_1 / k_a - s / (k_a lambda)
+        + (x_4 - f_0 / k_a + s / (k_a lambda)) e^(-lambda h); dx_4 = (f_1 - k_a x_4) / c_a.
+        Unlike the Kalman filter's x_4 it does not depend on the frame's (yielding)
+        stiffness.
+        """
+        f1 = U_held - self._m_a * damper_acceleration
+        f0 = self._f_prev
+        ka = self._k_a
+        slope_term = (f1 - f0) / (self.h * ka * (ka / self._c_a))
+        self.stroke = f1 / ka - slope_term + (self.stroke - f0 / ka + slope_term) * self._decay
+        self.stroke_rate = (f1 - ka * self.stroke) / self._c_a
+        self._f_prev = f1
+
+    def brake(self, U: float) -> tuple[float, int]:
+        """The braking stroke guard (:func:`brake_force`) on the observed stroke."""
+        kappa = self.weights.stroke_brake
+        if kappa == 0 or not (math.isfinite(self.force_limit) and math.isfinite(self.stroke_limit)):
+            return U, 0
+        return brake_force(U, self.stroke, self.stroke_rate, self._relative_acc, self._u_held,
+                           self._b4, self._m_a, self.force_limit, self.stroke_limit, kappa,
+                           self.h, self.stroke_reserve)
+
+
+def brake_force(U: float, x4: float, v4: float, relative_acc: float, U_held: float, b4: float,
+                m_a: float, force_limit: float, stroke_limit: float, kappa: float,
+                h: float = 0.0, reserve: float = 0.0) -> tuple[float, int]:
+    """The braking stroke guard: (U, SAT_STROKE if it acted).
+
+    With d = stroke_limit - |x_4| - v h - reserve (h: the step, one step's travel and
+    ``reserve``, the stroke estimate's error, kept in reserve) and v = sign(x_4) dx_4 > 0
+    the outward speed, stopping
+    within d needs a deceleration a = v^2 / (2 d). Once a >= kappa x force_limit / m_a,
+    U is bounded so that the damper's relative acceleration is at least a inward. That
+    acceleration is measured: ``relative_acc`` = y_4 - y_3 (damper mass's minus floor 3's
+    absolute acceleration) carries the ``U_held`` that acted, and U changes it by
+    b4 (U - U_held), b4 = D_u,4 - D_u,3 = 1 / m_a + 1 / m_3 (U pushes the mass and pulls
+    floor 3; the other forces do not change within the instant). So
+    sign(x_4) U <= sign(x_4) U_held - (a + sign(x_4) relative_acc) / b4.
+    At or past the limit while moving out: the full force inward.
+    """
+    sign = 1.0 if x4 >= 0 else -1.0
+    v = sign * v4
+    if v <= 0:
+        return U, 0
+    d = stroke_limit - abs(x4) - v * h - reserve
+    if d <= 0:
+        return -sign * force_limit, SAT_STROKE
+    a = v * v / (2.0 * d)
+    if a < kappa * force_limit / m_a:
+        return U, 0
+    bound = sign * U_held - (a + sign * relative_acc) / b4
+    if sign * U <= bound:
+        return U, 0
+    return sign * bound, SAT_STROKE

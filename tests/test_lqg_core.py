@@ -2,6 +2,7 @@
 hand, the pre-yield response of the nonlinear plant, the closed loop probed from the
 running controller on the plant, and the Lyapunov equation against simulated RMS."""
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,10 +15,11 @@ from amdcosim_physics import (RESPONSE, LQGController, LQGWeights, ParameterErro
 H = 0.001
 
 
-def hand_matrices(model):
-    """The frame with the damper from the free-body diagrams, at k_i (alpha_i + (1-alpha_i) A_i)."""
+def hand_matrices(model, ratio=1.0):
+    """The frame with the damper from the free-body diagrams, at k_i (alpha_i + (1-alpha_i) A_i)
+    times ``ratio`` (the design stiffness ratio)."""
     s, d = model.structure, model.damper
-    ke = s.k * (s.alpha + (1 - s.alpha) * s.A)
+    ke = ratio * s.k * (s.alpha + (1 - s.alpha) * s.A)
     m1, m2, m3, ma = *s.m, d.m_a
     c, ka, ca = s.c, d.k_a, d.c_a
     # forces F_i = c_i dy_i + ke_i y_i, y = (x1, x2 - x1, x3 - x2)
@@ -45,9 +47,11 @@ def odd_model():
     return PlantModel.build(s, configuration="amd")
 
 
-def test_linear_model_is_the_free_body_frame_at_pre_yield_stiffness(odd_model):
-    lin = linear_model(odd_model)
-    A, Bu, Bg = hand_matrices(odd_model)
+@pytest.mark.parametrize("ratio", [1.0, 0.62])
+def test_linear_model_is_the_free_body_frame_at_pre_yield_stiffness(odd_model, ratio):
+    """ratio 1: the pre-yield stiffness; 0.62: every story at 62 % of it (design point)."""
+    lin = linear_model(odd_model, ratio)
+    A, Bu, Bg = hand_matrices(odd_model, ratio)
     np.testing.assert_allclose(lin.A, A, rtol=1e-12, atol=1e-9)
     np.testing.assert_allclose(lin.B_u, Bu, rtol=1e-12, atol=1e-20)
     np.testing.assert_allclose(lin.B_g, Bg, rtol=1e-12)
@@ -57,6 +61,10 @@ def test_linear_model_is_the_free_body_frame_at_pre_yield_stiffness(odd_model):
     np.testing.assert_allclose(lin.D_u, S @ Bu[4:], rtol=1e-12, atol=1e-20)
     np.testing.assert_array_equal(lin.D_g, np.zeros(4))
     assert lin.D_u[3] == pytest.approx(1 / odd_model.damper.m_a)
+    # end-stops (a run with a stroke limit) act beyond it: the linear model is unchanged
+    stops = PlantModel(odd_model.structure, replace(odd_model.damper, stroke_max=0.7),
+                       odd_model.configuration)
+    np.testing.assert_array_equal(linear_model(stops, ratio).A, lin.A)
 
 
 def test_pre_yield_response_of_the_bouc_wen_plant_matches_the_linear_model(odd_model):
@@ -81,14 +89,14 @@ def test_pre_yield_response_of_the_bouc_wen_plant_matches_the_linear_model(odd_m
     assert worst < 1e-5
 
 
-def probe_closed_loop(model, weights):
+def probe_closed_loop(model, weights, plant=None):
     """The closed loop's transition matrix, column by column, from the running controller
     on the core's plant (alpha = 1: linear) with no noise and no limits.
 
     State: the plant's x_1..x_4, dx_1..dx_4, the controller's prediction (8, or 10 with the
     Kanai-Tajimi filter's states) and its U."""
     ctrl = LQGController(model, weights, H)
-    sim = PlantSimulator(model)
+    sim = PlantSimulator(plant or model)
     m = len(ctrl.x_pred)
     n = 8 + m + 1
     T = np.zeros((n, n))
@@ -112,19 +120,30 @@ def kanai_tajimi_poles(weights):
     return np.exp(np.array([s, s.conjugate()]) * H)
 
 
-@pytest.mark.parametrize("weights", [LQGWeights(ground_filter_frequency=0.0),
+@pytest.mark.parametrize("weights", [LQGWeights(ground_filter_frequency=0.0,
+                                                design_stiffness_ratio=1.0),
                                      LQGWeights(drift_weight_1=1.0, drift_weight_2=1.0,
                                                 drift_weight_3=1.0, velocity_weight=0.1,
                                                 stroke_weight=1e-3, ground_intensity=1.0,
-                                                noise_rms=0.02, ground_filter_frequency=0.0),
-                                     LQGWeights(ground_filter_frequency=15.6)],
-                         ids=["white", "white-2", "kanai-tajimi"])
+                                                noise_rms=0.02, ground_filter_frequency=0.0,
+                                                design_stiffness_ratio=1.0),
+                                     LQGWeights(ground_filter_frequency=15.6,
+                                                design_stiffness_ratio=1.0),
+                                     LQGWeights(ground_filter_frequency=0.0,
+                                                design_stiffness_ratio=0.8,
+                                                acceleration_weight=1.0)],
+                         ids=["white", "white-2", "kanai-tajimi", "ratio-0.8-accel"])
 def test_design_poles_are_the_eigenvalues_of_the_probed_closed_loop(weights):
     """White a_g: 16 design poles. Kanai-Tajimi: the plant has no ground filter (a_g = 0 is
     the invariant subspace f = 0 of the design model), so the probed loop has the design's
-    poles but the filter's own two, which the regulator cannot move (uncontrollable)."""
-    model = PlantModel.build(paper_structure().with_values(alpha=1.0), configuration="amd")
-    T, design = probe_closed_loop(model, weights)
+    poles but the filter's own two, which the regulator cannot move (uncontrollable).
+    A design stiffness ratio rho: the design is that of a linear plant with stiffness
+    rho k, so the loop probed on such a plant has the design's poles."""
+    s = paper_structure().with_values(alpha=1.0)
+    model = PlantModel.build(s, configuration="amd")
+    plant = PlantModel(s.with_values(k=s.k * weights.design_stiffness_ratio), model.damper,
+                       model.configuration)                # the same damper (k_a, c_a)
+    T, design = probe_closed_loop(model, weights, plant)
     eig = list(np.linalg.eigvals(T))
     poles = list(design.poles)
     if weights.ground_filter_frequency > 0:
@@ -146,7 +165,8 @@ def test_simulated_rms_under_white_noise_matches_the_lyapunov_solution():
     """Linear plant (alpha = 1), a_g white (held over each step), sensor noise: the RMS
     drifts of a long closed-loop run equal those of the discrete Lyapunov equation."""
     model = PlantModel.build(paper_structure().with_values(alpha=1.0), configuration="amd")
-    w = LQGWeights(noise_rms=0.05, ground_filter_frequency=0.0)     # the design's white a_g
+    w = LQGWeights(noise_rms=0.05, ground_filter_frequency=0.0,      # the design's white a_g
+                   design_stiffness_ratio=1.0)                       # on the plant's stiffness
     ctrl = LQGController(model, w, H)
     d = ctrl.design
     lin = d.linear
@@ -202,7 +222,10 @@ def test_limits_and_the_finite_output_guarantee():
     ("drift_weight_1", -1.0, "drift_weight_1"), ("noise_rms", 0.0, "noise_rms"),
     ("ground_intensity", math.nan, "ground_intensity"),
     ("ground_filter_frequency", -1.0, "ground_filter_frequency"),
-    ("ground_filter_damping", 0.0, "ground_filter_damping")])
+    ("ground_filter_damping", 0.0, "ground_filter_damping"),
+    ("design_stiffness_ratio", 0.0, "design_stiffness_ratio"),
+    ("design_stiffness_ratio", 1.2, "design_stiffness_ratio"),
+    ("acceleration_weight", -1.0, "acceleration_weight"), ("stroke_brake", 1.0, "stroke_brake")])
 def test_bad_weights_are_refused_by_name(field, value, match):
     with pytest.raises(ParameterError, match=match):
         design_lqg(PlantModel.build(configuration="amd"), LQGWeights(**{field: value}), H)
@@ -235,3 +258,90 @@ def test_kanai_tajimi_design_keeps_the_frame_gains_and_adds_a_feedforward():
     np.testing.assert_allclose(kt.K[:8], white.K, rtol=1e-6, atol=1e-6 * np.max(np.abs(white.K)))
     assert kt.K.shape == (10,) and np.all(np.abs(kt.K[8:]) > 0)
     assert np.all(kt.C[:, 8:] == 0) and np.all(kt.C[:, :8] == white.C)
+
+
+def test_the_design_minimises_the_acceleration_weighted_cost():
+    """With acceleration_weight q_a the stage cost has a cross term (the floor accelerations
+    carry U). Written by hand on the sampled loop, h (q' Q q + q_a |a / g|^2 + (U / W)^2)
+    with a = C_3 q + D_3 U, and summed over the closed loop's free response, it is lowest
+    for the design's K: any perturbation of K along random directions costs more."""
+    from amdcosim_physics.lqg import G, state_weight
+    model = PlantModel.build(configuration="amd")
+    w = LQGWeights(acceleration_weight=2.0, design_stiffness_ratio=0.85)
+    d = design_lqg(model, w, H)
+    lin = d.linear
+    W = float(np.sum(model.structure.m)) * G
+    Q = state_weight(model, w)
+    rng = np.random.default_rng(2)
+    x0 = np.concatenate([1e-3 * rng.standard_normal(4), 1e-2 * rng.standard_normal(4)])
+    X0 = np.column_stack([x0, np.roll(x0, 3), -np.roll(x0, 1)])
+
+    def cost(K):
+        x, J = X0.copy(), 0.0
+        for _ in range(6000):
+            U = -K @ x
+            a = lin.C[:3] @ x + np.outer(lin.D_u[:3], U)
+            J += H * (np.sum(x * (Q @ x)) + w.acceleration_weight * np.sum((a / G) ** 2)
+                      + np.sum((U / W) ** 2))
+            x = d.A_d @ x + np.outer(d.B_d, U)
+        return J
+
+    J0 = cost(d.K)
+    assert np.isfinite(J0) and J0 > 0
+    for _ in range(4):
+        dK = rng.standard_normal(8) * np.abs(d.K) * 0.05
+        assert cost(d.K + dK) > J0 and cost(d.K - dK) > J0
+    # and the acceleration term moves the design: the gains differ from q_a = 0
+    plain = design_lqg(model, LQGWeights(design_stiffness_ratio=0.85), H)
+    assert np.max(np.abs(plain.K - d.K)) > 1e-3 * np.max(np.abs(d.K))
+
+
+def test_the_braking_guard_gives_the_stopping_deceleration_on_the_plant():
+    """The bound of brake_force, applied to the plant's equations of motion (the core's
+    right-hand side) at a state moving out towards the limit, gives the damper exactly the
+    relative deceleration v^2 / (2 d) that stops it at the limit; an inward command passes,
+    and the guard is idle far from the limit."""
+    from amdcosim_physics.dynamics import state_derivative
+    from amdcosim_physics.lqg import brake_force
+    model = PlantModel.build(configuration="amd")
+    p, config = model.parameters(), model.config
+    m_a, m_3 = model.damper.m_a, model.structure.m[2]
+    b4 = 1 / m_a + 1 / m_3
+    limit, F = 0.7, 1e6
+    rng = np.random.default_rng(4)
+    for sign in (1.0, -1.0):
+        x = np.concatenate([0.02 * rng.standard_normal(3), [sign * 0.6],
+                            0.3 * rng.standard_normal(3), [sign * 2.0],
+                            0.5 * rng.standard_normal(3)])
+        a_g, U_held = 2.0, -sign * 1e5
+        xd = state_derivative(x, a_g, U_held, p, config)
+        rel = xd[7]                                   # y_4 - y_3 = ddx_4, the plant's
+        U, flag = brake_force(sign * 8e5, x[3], x[7], rel, U_held, b4, m_a, F, limit, 0.7)
+        assert flag == 2 and abs(U) < F
+        a_stop = 2.0 ** 2 / (2 * (limit - 0.6))
+        assert state_derivative(x, a_g, U, p, config)[7] == pytest.approx(-sign * a_stop, rel=1e-9)
+        assert brake_force(-sign * 8e5, x[3], x[7], rel, U_held, b4, m_a, F, limit, 0.7) == \
+            (-sign * 8e5, 0)
+        assert brake_force(sign * 8e5, sign * 0.1, x[7], rel, U_held, b4, m_a, F, limit, 0.7) == \
+            (sign * 8e5, 0)
+        assert brake_force(0.0, sign * 0.71, x[7], rel, U_held, b4, m_a, F, limit, 0.7) == \
+            (-sign * F, 2)
+    assert b4 == pytest.approx(linear_model(model).D_u[3] - linear_model(model).D_u[2], rel=1e-12)
+
+
+def test_the_braking_guard_holds_the_stroke_limit_the_plain_guard_passes(elcentro_490):
+    """A design with almost no stroke weight on the nonlinear plant, 0.35 m budget, 20 s
+    of El Centro at 490 Gal: the plain guard (stroke_brake 0) lets the damper run past the
+    limit, the braking guard keeps the true stroke within it."""
+    from amd_cosim.inprocess import measured_loop_inprocess
+    model = PlantModel.build(configuration="amd")
+    a_g = elcentro_490[:20001]
+    strokes = {}
+    for kappa in (0.0, 0.7):
+        w = LQGWeights(stroke_weight=1e-7, stroke_brake=kappa, design_stiffness_ratio=1.0)
+        ctrl = LQGController(model, w, H, force_limit=1e6, stroke_limit=0.35)
+        out = measured_loop_inprocess(model, ctrl, a_g, H, len(a_g) - 1, noise_rms=0.05)
+        strokes[kappa] = float(np.max(np.abs(out["response"][:, 3])))
+        assert np.max(np.abs(out["U"])) <= 1e6
+    assert strokes[0.0] > 0.40, strokes
+    assert strokes[0.7] <= 0.35, strokes
