@@ -61,7 +61,11 @@ weight (m_1 + m_2 + m_3) g, with
              + q_s (x_4 / Dy_3)^2
 
 (``drift_weight_1..3``, ``velocity_weight``, ``stroke_weight``; y_i the
-interstory drifts, omega_1 the bare frame's first circular frequency).
+interstory drifts, omega_1 the bare frame's first circular frequency), plus
+optionally q_a sum_i (a_i / g)^2 on the absolute floor accelerations a = C_3 q
++ D_3 U (``acceleration_weight``; a cross term N with U). The design model's
+story stiffness may be set below the pre-yield one (``design_stiffness_ratio``,
+:func:`linear_model`): an equivalent-linear design point for the yielding frame.
 With u = U / W and B_s = W B_d (scaled for a well-conditioned Riccati
 equation), ``scipy.linalg.solve_discrete_are(A_d, B_s, h Q, h)`` gives P and
 U_k = -K q_k with K = W (h + B_s' P B_s)^-1 B_s' P A_d.
@@ -81,7 +85,9 @@ Limits and safety
 -----------------
 The force clip and the stroke guard of :mod:`.actuator` act on U, the stroke
 guard on the filter's estimate of x_4 and dx_4; the filter predicts with the
-U actually applied. A measurement that is not finite is refused (no update,
+U actually applied. Before them the braking stroke guard (``stroke_brake``,
+:func:`brake_force`) stops the damper at the stroke limit, on the stroke of the
+damper's own equation of motion (:meth:`LQGController.observe_stroke`). A measurement that is not finite is refused (no update,
 counted in ``refused_measurements``); should U ever become non-finite, the
 controller outputs 0 and restarts the filter from rest. These parts depend on
 no estimator; a supervisor (safe mode, health input) plugs in at
