@@ -87,8 +87,9 @@ The force clip and the stroke guard of :mod:`.actuator` act on U, the stroke
 guard on the filter's estimate of x_4 and dx_4; the filter predicts with the
 U actually applied. Before them the braking stroke guard (``stroke_brake``,
 :func:`brake_force`) stops the damper at the stroke limit, on the stroke of the
-damper's own equation of motion (:meth:`LQGController.observe_stroke`). A measurement that is not finite is refused (no update,
-counted in ``refused_measurements``); should U ever become non-finite, the
+damper's own equation of motion (:meth:`LQGController.observe_stroke`). A
+measurement that is not finite is refused (no update, counted in
+``refused_measurements``); should U ever become non-finite, the
 controller outputs 0 and restarts the filter from rest. These parts depend on
 no estimator; a supervisor (safe mode, health input) plugs in at
 :meth:`LQGController.command`.
@@ -504,10 +505,10 @@ def brake_force(U: float, x4: float, v4: float, relative_acc: float, U_held: flo
                 h: float = 0.0, reserve: float = 0.0) -> tuple[float, int]:
     """The braking stroke guard: (U, SAT_STROKE if it acted).
 
-    With d = stroke_limit - |x_4| - v h - reserve (h: the step, one step's travel and
-    ``reserve``, the stroke estimate's error, kept in reserve) and v = sign(x_4) dx_4 > 0
-    the outward speed, stopping
-    within d needs a deceleration a = v^2 / (2 d). Once a >= kappa x force_limit / m_a,
+    With v = sign(x_4) dx_4 > 0 the outward speed and d = stroke_limit - |x_4| - v h -
+    reserve the distance left (one step h of travel and ``reserve``, the stroke
+    estimate's error, kept back), stopping within d needs the deceleration
+    a = v^2 / (2 d). Once a >= kappa x force_limit / m_a,
     U is bounded so that the damper's relative acceleration is at least a inward. That
     acceleration is measured: ``relative_acc`` = y_4 - y_3 (damper mass's minus floor 3's
     absolute acceleration) carries the ``U_held`` that acted, and U changes it by

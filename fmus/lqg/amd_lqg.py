@@ -33,9 +33,9 @@ _WEIGHTS = (
     ("ground_filter_frequency", "rad/s", "omega_g of the Kanai-Tajimi ground filter of the design "
                                          "(0: a_g white)"),
     ("ground_filter_damping", "1", "zeta_g of the Kanai-Tajimi ground filter of the design"),
-    ("design_stiffness_ratio", "1", "design model story stiffness / the pre-yield one (1: pre-yield)"),
-    ("stroke_brake", "1", "braking stroke guard: brake at this fraction of the force limit's deceleration (0: off)"),
-    ("acceleration_weight", "1", "regulator weight q_a on the absolute floor accelerations (a_i / g)^2"),
+    ("design_stiffness_ratio", "1", "design story stiffness / pre-yield stiffness (1: pre-yield)"),
+    ("stroke_brake", "1", "braking stroke guard at this fraction of the force limit (0: off)"),
+    ("acceleration_weight", "1", "regulator weight q_a on the floor accelerations (a_i / g)^2"),
     ("noise_rms", "m/s2", "sensor-noise RMS per sample assumed by the Kalman filter"),
 )
 
