@@ -54,8 +54,11 @@ q = x_3 - w_1 x_m3), so a residual plastic drift demands no static force; with
 the lag T_f > 0, e = a f + b (x_4 - w_2 x_m4) with df/dt = (h - f)/T_f, whose
 second derivative holds no acceleration: U then reaches dS/dt only through
 ddx_4 (the factor c_q = 0 in eq. 14) and the zero dynamics gain damping
-(:func:`zero_dynamics_matrix`, :func:`modes`). The stroke limit is a hard
-braking-curve constraint (:meth:`MRSMC._stroke_constraint`).
+(:func:`zero_dynamics_matrix`, :func:`modes`). With the lag, floor 2 may enter the
+tracked displacement, q = x_3 - w_1 x_m3 + q_2 (x_2 - w_1 x_m2): f'' still holds
+velocities only, so U needs no floor-2 acceleration; it keeps the floor accelerations
+below the TMD's. The stroke limit is a hard braking-curve constraint
+(:meth:`MRSMC._stroke_constraint`).
 """
 from __future__ import annotations
 

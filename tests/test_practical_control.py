@@ -250,6 +250,31 @@ def test_tune_refuses_gains_that_lose_to_the_tmd(tmp_path):
     assert any("drift not below the TMD's" in x for x in r["verdict"]["reasons"])
 
 
+def test_a_confirmation_that_fails_refuses_and_keeps_the_search(tmp_path, monkeypatch):
+    """The FMU confirmation raising (here a stand-in for a broken FMU): tune_refused.json
+    with the search's best and the failure as the reason, no tune.json."""
+    import json
+    import amd_cosim.tune as tune_mod
+    from amd_cosim.records import elcentro_peer
+    from amd_cosim.scenario import Scenario
+
+    def broken(*args, **kw):
+        raise RuntimeError("controller: fmi2ExitInitializationMode returned error")
+    monkeypatch.setattr(tune_mod, "run_scenario", broken)
+    passing = dataclasses.replace(PRACTICAL)               # beats the TMD on the first 10 s
+    sc = Scenario(record=elcentro_peer(), duration=10.0, custom_gains=passing, gains="tuned")
+    r = tune_mod.tune(sc, force_limit=1e6, stroke_limit=0.7, duration=10.0, max_evaluations=1,
+                      out_dir=tmp_path, confirm=True, progress=False)
+    search = r["best"]["runs"][0]
+    assert all(v < 1 for v in search["peak_amd_over_tmd"] + search["l2_amd_over_tmd"])
+    assert r["verdict"]["reasons"] == [
+        "confirmation through the FMUs failed: controller: fmi2ExitInitializationMode returned "
+        "error"]
+    assert not (tmp_path / "tune.json").exists()
+    kept = json.loads((tmp_path / "tune_refused.json").read_text())
+    assert kept["best"]["gains"] == dataclasses.asdict(passing)
+
+
 def test_run_with_limits_uses_the_designed_gains_and_reports_cost(tmp_path, fmu_dir):
     """`amd-cosim run --force-limit 1e6 --stroke-limit 0.7` (no --gains) through the FMUs:
     the practical set, the physical limits in the plant, and the accelerations and cost in
