@@ -74,6 +74,11 @@ from .modal import shear_stiffness_matrix
 from .parameters import Configuration, ParameterError
 
 
+#: the shortest washout or lag time constant (s): below it 1/T^2 in the zero dynamics overflows
+#: long before it could mean anything at a 1 ms step
+MIN_FILTER_TIME = 1e-6
+
+
 class UnstableGainsError(ParameterError):
     """The gains make the closed loop's zero dynamics unstable."""
 
@@ -114,9 +119,10 @@ class GainSet:
         if self.sharpness <= 0:
             raise ParameterError(f"sharpness = {self.sharpness!r}: must be > 0 (s/m)")
         for name in ("T_w", "T_f"):
-            if getattr(self, name) < 0:
-                raise ParameterError(f"{name} = {getattr(self, name)!r}: a filter time constant "
-                                     "must be >= 0 (s; 0: no filter)")
+            v = getattr(self, name)
+            if v < 0 or 0 < v < MIN_FILTER_TIME:
+                raise ParameterError(f"{name} = {v!r}: a filter time constant must be 0 (no "
+                                     f"filter) or at least {MIN_FILTER_TIME:g} s")
         if self.q2 and not self.T_f > 0:
             raise ParameterError(f"q2 = {self.q2!r}: a floor-2 weight in the tracked displacement "
                                  "needs the lag T_f > 0 (without it U would need floor 2's "
@@ -390,12 +396,24 @@ class MRSMC:
     def instability_message(self) -> str:
         g, m = self.gains, self.model
         worst = self.eigenvalues[np.argmax(self.eigenvalues.real)]
-        return (f"gains a = {g.a:g}, b = {g.b:g} make the zero dynamics on S = 0 unstable: "
-                f"floor 3 and the damper move as one mass m_3 + m_a (1 - a/b) = {self.m_eff:.4g} kg "
-                f"({self.m_eff / m.structure.m[2]:.3g} m_3), and the linearised zero dynamics have "
-                f"the eigenvalue {worst.real:.4g} {worst.imag:+.4g}j 1/s (growth time "
-                f"{1 / worst.real:.3g} s). Remedy: make 1 - a/b > -m_3/m_a, e.g. count x_4 the "
-                f"other way (b < 0, as in the 'default' gain set), or allow_unstable to run anyway.")
+        growth = (f"the eigenvalue {worst.real:.4g} {worst.imag:+.4g}j 1/s (growth time "
+                  f"{1 / worst.real:.3g} s)")
+        if g.T_f == 0 and self.m_eff <= 0:           # the paper's surface: a negative top mass
+            return (f"gains a = {g.a:g}, b = {g.b:g} make the zero dynamics on S = 0 unstable: "
+                    f"floor 3 and the damper move as one mass m_3 + m_a (1 - a/b) = "
+                    f"{self.m_eff:.4g} kg ({self.m_eff / m.structure.m[2]:.3g} m_3), and the "
+                    f"linearised zero dynamics have {growth}. Remedy: make 1 - a/b > -m_3/m_a, "
+                    "e.g. count x_4 the other way (b < 0, as in the 'default' gain set), or "
+                    "allow_unstable to run anyway.")
+        s = m.structure
+        model = ", ".join(f"{name}_{i + 1} = {getattr(s, name)[i]:.4g}"
+                          for name in ("m", "k", "c") for i in range(3))
+        return (f"gains a = {g.a:g}, b = {g.b:g}, T_w = {g.T_w:g} s, T_f = {g.T_f:g} s, "
+                f"q2 = {g.q2:g} make the zero dynamics on S = 0 unstable with the controller's "
+                f"model ({model}, m_a = {m.damper.m_a:.4g} kg from mu): {growth}. Remedy: with "
+                "b < 0 a washout T_w needs the lag T_f > 0 (its dashpot r m_a / T_w is negative, "
+                "docs/controller.md), check the model parameters, or allow_unstable to run "
+                "anyway.")
 
     def step(self, x_est: np.ndarray, alpha: float, k_3: float, a_g: float, dt: float) -> float:
         """Advance the reference model over [t, t + dt] with a_g, then compute U at t + dt

@@ -108,6 +108,16 @@ def test_a_floor_2_weight_needs_the_lag():
         dataclasses.replace(PRACTICAL, q2=0.5, T_f=0.0).validate()
 
 
+@pytest.mark.parametrize("value", [-1.0, 1e-300, 1e-7])
+def test_a_filter_time_constant_is_zero_or_at_least_a_microsecond(value):
+    """1e-300 s once reached the zero-dynamics matrix as inf (found by the controller FMU's
+    fuzz test): refused by name, as a negative one is."""
+    for name in ("T_w", "T_f"):
+        with pytest.raises(ValueError, match=f"^{name} = {value!r}: .*0 \\(no filter\\)"):
+            MRSMC(PlantModel.build(configuration="amd"),
+                  dataclasses.replace(PRACTICAL, **{name: value}))
+
+
 @pytest.mark.parametrize("record", ["elcentro", "elcentro-s00e"])
 def test_practical_gains_meet_the_aim_on_every_floor_with_true_states(shared_data, record):
     """100 s, 490 Gal, 1 MN and 0.7 m, true states: peak and L2 drift of every story and the
