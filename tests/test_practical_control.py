@@ -108,6 +108,16 @@ def test_a_floor_2_weight_needs_the_lag():
         dataclasses.replace(PRACTICAL, q2=0.5, T_f=0.0).validate()
 
 
+@pytest.mark.parametrize("value", [-1.0, 1e-300, 1e-7])
+def test_a_filter_time_constant_is_zero_or_at_least_a_microsecond(value):
+    """1e-300 s once reached the zero-dynamics matrix as inf (found by the controller FMU's
+    fuzz test): refused by name, as a negative one is."""
+    for name in ("T_w", "T_f"):
+        with pytest.raises(ValueError, match=f"^{name} = {value!r}: .*0 \\(no filter\\)"):
+            MRSMC(PlantModel.build(configuration="amd"),
+                  dataclasses.replace(PRACTICAL, **{name: value}))
+
+
 @pytest.mark.parametrize("record", ["elcentro", "elcentro-s00e"])
 def test_practical_gains_meet_the_aim_on_every_floor_with_true_states(shared_data, record):
     """100 s, 490 Gal, 1 MN and 0.7 m, true states: peak and L2 drift of every story and the
@@ -248,6 +258,31 @@ def test_tune_refuses_gains_that_lose_to_the_tmd(tmp_path):
              out_dir=tmp_path, confirm=False, progress=False)
     assert not r["verdict"]["recommended"] and not (tmp_path / "tune.json").exists()
     assert any("drift not below the TMD's" in x for x in r["verdict"]["reasons"])
+
+
+def test_a_confirmation_that_fails_refuses_and_keeps_the_search(tmp_path, monkeypatch):
+    """The FMU confirmation raising (here a stand-in for a broken FMU): tune_refused.json
+    with the search's best and the failure as the reason, no tune.json."""
+    import json
+    import amd_cosim.tune as tune_mod
+    from amd_cosim.records import elcentro_peer
+    from amd_cosim.scenario import Scenario
+
+    def broken(*args, **kw):
+        raise RuntimeError("controller: fmi2ExitInitializationMode returned error")
+    monkeypatch.setattr(tune_mod, "run_scenario", broken)
+    passing = dataclasses.replace(PRACTICAL)               # beats the TMD on the first 10 s
+    sc = Scenario(record=elcentro_peer(), duration=10.0, custom_gains=passing, gains="tuned")
+    r = tune_mod.tune(sc, force_limit=1e6, stroke_limit=0.7, duration=10.0, max_evaluations=1,
+                      out_dir=tmp_path, confirm=True, progress=False)
+    search = r["best"]["runs"][0]
+    assert all(v < 1 for v in search["peak_amd_over_tmd"] + search["l2_amd_over_tmd"])
+    assert r["verdict"]["reasons"] == [
+        "confirmation through the FMUs failed: controller: fmi2ExitInitializationMode returned "
+        "error"]
+    assert not (tmp_path / "tune.json").exists()
+    kept = json.loads((tmp_path / "tune_refused.json").read_text())
+    assert kept["best"]["gains"] == dataclasses.asdict(passing)
 
 
 def test_run_with_limits_uses_the_designed_gains_and_reports_cost(tmp_path, fmu_dir):
