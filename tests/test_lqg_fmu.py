@@ -23,9 +23,13 @@ def test_the_lqg_loop_through_fmus_equals_the_loop_on_the_cores(fmu_dir, elcentr
     n = 4000
     # the UKF beside it does not model the end-stops that a 5 cm stroke limit makes the damper
     # hit: its health alarm fires at 1.7 s (measured), so the safe mode acts on the LQG's own
-    # checks and the load cell only here
+    # checks and the load cell only here. Nor does the LQG's Kalman filter: with the damper on
+    # its end-stop the LQR's demand before the limits reaches 11 MN at 2.066 s (measured), which
+    # the force alarm (8 MN for 50 ms) rightly calls a fault; this test compares FMU and core
+    # with the limits acting, so that alarm is lifted here
     sc = Scenario(record=elcentro_peer(), duration=n * 0.001, noise_rms=0.05, controller="lqg",
-                  force_limit=3e5, stroke_limit=0.05, sets={"controller": {"use_health": "false"}})
+                  force_limit=3e5, stroke_limit=0.05,
+                  sets={"controller": {"use_health": "false", "force_alarm": 1e9}})
     a_g = elcentro_490[: n + 1]
     fmus = fmus_of(fmu_dir)
     wiring = resolve("lqg", fmus)

@@ -125,15 +125,18 @@ def test_a_second_run_never_mixes_with_the_first(tmp_path, fmu_dir):
 
 
 def test_an_interrupted_run_leaves_its_partial_results_in_a_failed_folder(tmp_path, fmu_dir):
-    """Ctrl-C during the second strategy: a failed exit, none.h5 kept in r_failed/, no r/."""
-    proc = subprocess.Popen([EXE, "run", "--duration", "60", "--strategies", "none,tmd",
+    """Ctrl-C after the first strategy: a failed exit, none.h5 kept in r_failed/, no r/.
+
+    The active strategy comes last so that the signal always lands mid-run: tmd's 60 s and the
+    report alone took under 0.5 s once the loop was fast, and the run then completed, rightly
+    with exit 0, before the signal arrived."""
+    proc = subprocess.Popen([EXE, "run", "--duration", "60", "--strategies", "none,tmd,amd",
                              "--no-figures", "--quiet", "--fmus", str(fmu_dir), "--out", "r"],
                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 600
     while not list(tmp_path.glob("r.in-progress-*/none.h5")) and time.time() < deadline:
         assert proc.poll() is None, proc.communicate()
         time.sleep(0.2)
-    time.sleep(0.5)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
     # the exit status (130) is test_cli_commands.py's; an interrupt that lands inside an FMU
