@@ -139,5 +139,5 @@ def test_readme_first_command_in_a_fresh_copy(tmp_path):
                        timeout=3600)
     assert p.returncode == 0, p.stderr[-3000:]
     out = proj / "results" / "elcentro_pga4.9_100s"
-    for f in ("none.csv", "tmd.csv", "amd.csv", "metrics.json", "report.md", "report.html"):
+    for f in ("none.h5", "tmd.h5", "amd.h5", "metrics.json", "report.md", "report.html"):
         assert (out / f).exists(), f
