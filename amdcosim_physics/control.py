@@ -68,8 +68,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from .actuator import SAT_FORCE, SAT_STROKE, check_limits
-from .dynamics import (N_STATE, PARAM, PlantModel, RK4Integrator, _KA, _CA, _M, _MA,
-                       _derivative_row, njit)
+from .dynamics import (N_PARAM, N_STATE, PARAM, PlantModel, RK4Integrator, _KA, _CA, _M, _MA,
+                       _derivative_row, _rk4_rows, njit)
 from .modal import shear_stiffness_matrix
 from .parameters import Configuration, ParameterError
 
@@ -330,6 +330,96 @@ UNLIMITED_BRAKING = 10.0
 STROKE_PULL = 30.0
 
 
+
+@njit(cache=True)
+def _stroke_bound(x4, v4, G, k_a, c_a, m_s, stroke_limit, braking, kappa_u):
+    """Kernel of :meth:`MRSMC._stroke_constraint` (the braking curve)."""
+    s = 1.0 if x4 >= 0 else -1.0
+    room = STROKE_MARGIN * stroke_limit - s * x4
+    v_max = math.sqrt(2.0 * braking * room) if room > 0 else 0.0
+    v = s * v4
+    a_max = STROKE_PULL * (v_max - v)
+    if v > 0:
+        a_max -= braking * min(1.0, v / v_max) if v_max > 0 else braking
+    if room < 0:
+        a_max += STROKE_PULL ** 2 * room
+    F_d = k_a * x4 + c_a * v4
+    return F_d + s * (a_max + s * G / m_s) / kappa_u
+
+
+# the MRSMC's constants in one vector (MRSMC._law_constants), read by the kernels below
+(_LC_CC, _LC_A, _LC_B, _LC_W1, _LC_W2, _LC_D, _LC_KAPPA, _LC_MS, _LC_MA, _LC_KA, _LC_CA,
+ _LC_TW, _LC_TF, _LC_Q2, _LC_C3, _LC_DY3, _LC_DECAY, _LC_DECAY_F, _LC_FORCE, _LC_STROKE,
+ _LC_BRAKING, _LC_KAPPA_U) = range(22)
+N_LAW_CONSTANTS = 22
+# the law's results (MRSMC._out): U before limits, S, e, de/dt, G, U after limits, the flags
+_LAW_U, _LAW_S, _LAW_E, _LAW_DE, _LAW_G, _LAW_U_LIMITED, _LAW_FLAGS = range(7)
+
+
+@njit(cache=True)
+def _law_and_limits(x, alpha, k_3, a_g, ref, ref_dot, p_ref, config, lc, filters, p3, out):
+    """Kernel of :meth:`MRSMC.compute`: the reference model's derivative, eq. 14 and the
+    stroke and force limits; out as :data:`_LAW_U` ... :data:`_LAW_FLAGS`."""
+    _derivative_row(ref, a_g, 0.0, p_ref, config, ref_dot)
+    p3[0] = lc[_LC_C3]
+    p3[1] = alpha * k_3
+    p3[2] = (1.0 - alpha) * k_3 * lc[_LC_DY3]
+    m_s, k_a, c_a = lc[_LC_MS], lc[_LC_KA], lc[_LC_CA]
+    _control_law(x, p3, ref, ref_dot, a_g, lc[_LC_CC], lc[_LC_A], lc[_LC_B], lc[_LC_W1],
+                 lc[_LC_W2], lc[_LC_D], lc[_LC_KAPPA], m_s, lc[_LC_MA], k_a, c_a, filters[0],
+                 lc[_LC_TW], filters[1], lc[_LC_TF], lc[_LC_Q2], out)
+    U = out[_LAW_U]
+    flag = 0
+    stroke_limit = lc[_LC_STROKE]
+    if math.isfinite(stroke_limit):
+        U_max = _stroke_bound(x[3], x[7], out[_LAW_G], k_a, c_a, m_s, stroke_limit,
+                              lc[_LC_BRAKING], lc[_LC_KAPPA_U])
+        if (U - U_max) * (1.0 if x[3] >= 0 else -1.0) > 0:
+            U = U_max
+            flag |= SAT_STROKE
+    force_limit = lc[_LC_FORCE]
+    if abs(U) > force_limit:
+        U = math.copysign(force_limit, U)
+        flag |= SAT_FORCE
+    out[_LAW_U_LIMITED] = U
+    out[_LAW_FLAGS] = flag
+
+
+@njit(cache=True)
+def _mrsmc_step(x, alpha, k_3, a_g, dt, ref, ref_dot, p_ref, config, substeps, work, ework,
+                no_energy, lc, filters, p3, out):
+    """Kernel of :meth:`MRSMC.step`: the reference model's RK4 over dt (U = 0), the washout
+    and lag filters (exact for their inputs held over dt), then :func:`_law_and_limits`."""
+    _rk4_rows(ref.reshape(1, N_STATE), a_g, 0.0, p_ref.reshape(1, N_PARAM), config,
+              dt / substeps, substeps, False, no_energy, work, ework)
+    h = _tracked(x, ref, lc[_LC_W1], lc[_LC_Q2], 0)
+    if lc[_LC_TW] > 0:
+        filters[0] = h + lc[_LC_DECAY] * (filters[0] - h)
+        h -= filters[0]
+    if lc[_LC_TF] > 0:
+        filters[1] = h + lc[_LC_DECAY_F] * (filters[1] - h)
+    _law_and_limits(x, alpha, k_3, a_g, ref, ref_dot, p_ref, config, lc, filters, p3, out)
+
+
+@njit(cache=True)
+def admit_inputs(values, lo, hi, valid, x, dest):
+    """The controller FMUs' input check in one compiled call: True if every
+    ``values[j]`` (j < len(lo)) lies in [lo[j], hi[j]] (NaN never does); then each is
+    copied into ``valid[j]`` and, where ``dest[j] >= 0``, into ``x[dest[j]]``. False (and
+    nothing written) if one does not: the FMU's input guard then names it and holds the
+    last valid values (amd_guard.InputGuard)."""
+    n = lo.shape[0]
+    for j in range(n):
+        v = values[j]
+        if not (v >= lo[j] and v <= hi[j]):
+            return False
+    for j in range(n):
+        valid[j] = values[j]
+        if dest[j] >= 0:
+            x[dest[j]] = values[j]
+    return True
+
+
 class MRSMC:
     """The controller: reference model (the TMD structure, eq. 11) plus the law of eq. 14.
 
@@ -366,10 +456,9 @@ class MRSMC:
             f"zero-dynamics mode at {m['frequency_hz']:.3g} Hz has damping ratio "
             f"{m['damping_ratio']:.3g} < {min_damping:g}: after the strong motion it rings"
             for m in self.modes if self.stable and m["damping_ratio"] < min_damping]
-        # washout state qbar and the stroke constraint's braking deceleration (m/s2)
-        self.qbar = 0.0
-        self.f_lag = 0.0
-        self._decay = self._decay_f = 0.0
+        # washout state qbar and lag state f_lag (:attr:`qbar`, :attr:`f_lag`), and the
+        # stroke constraint's braking deceleration (m/s2)
+        self._filters = np.zeros(2)
         self._dt = None
         kappa_u = 1.0 / nominal.damper.m_a + 1.0 / nominal.structure.m[2]
         self.braking = (BRAKING_SHARE * self.force_limit * kappa_u
@@ -388,10 +477,45 @@ class MRSMC:
         self._Dy3 = p[PARAM["Dy"].start + 2]
         self._c3 = p[PARAM["c"].start + 2]
         self._p3 = np.zeros(3)
-        self._out = np.zeros(5)
+        self._out = np.zeros(7)         # _LAW_U ... _LAW_FLAGS
+        self._lc = np.zeros(N_LAW_CONSTANTS)
+        self._lc_gains = None           # the gains self._lc holds
         self.U = 0.0
         self.U_unlimited = 0.0
         self.saturation = 0
+
+    @property
+    def qbar(self) -> float:
+        """The washout state: dqbar/dt = (q - qbar)/T_w."""
+        return float(self._filters[0])
+
+    @qbar.setter
+    def qbar(self, value: float) -> None:
+        self._filters[0] = value
+
+    @property
+    def f_lag(self) -> float:
+        """The lag state of the floor-3 error: df/dt = (h - f)/T_f."""
+        return float(self._filters[1])
+
+    @f_lag.setter
+    def f_lag(self, value: float) -> None:
+        self._filters[1] = value
+
+    def _law_constants(self, dt) -> np.ndarray:
+        """The kernels' constants (:data:`_LC_CC` ...) for these gains and step dt: the
+        filters' decay factors exp(-dt/T) are computed here, once per step size (dt None:
+        no step yet, :meth:`compute` alone needs no decay)."""
+        g, lc = self.gains, self._lc
+        if dt != self._dt or g is not self._lc_gains:
+            self._dt, self._lc_gains = dt, g
+            m_s, m_a, k_a, c_a = self._consts
+            lc[:] = (g.C_c, g.a, g.b, g.w1, g.w2, g.D, g.sharpness, m_s, m_a, k_a, c_a, g.T_w,
+                     g.T_f, g.q2, self._c3, self._Dy3,
+                     math.exp(-dt / g.T_w) if g.T_w > 0 and dt is not None else 0.0,
+                     math.exp(-dt / g.T_f) if g.T_f > 0 and dt is not None else 0.0,
+                     self.force_limit, self.stroke_limit, self.braking, self._kappa_u)
+        return lc
 
     def instability_message(self) -> str:
         g, m = self.gains, self.model
@@ -417,47 +541,31 @@ class MRSMC:
 
     def step(self, x_est: np.ndarray, alpha: float, k_3: float, a_g: float, dt: float) -> float:
         """Advance the reference model over [t, t + dt] with a_g, then compute U at t + dt
-        from the estimated state ``x_est`` (11) and the estimates alpha, k_3."""
-        self._ref_integrator.step(self.ref, a_g, 0.0, self._p_ref, dt)
+        from the estimated state ``x_est`` (11) and the estimates alpha, k_3.
+
+        One compiled call (:func:`_mrsmc_step`): RK4 of the reference model, the washout
+        and lag filters (exact for their inputs held over dt), :meth:`compute`'s law and
+        limits."""
+        integrator = self._ref_integrator
+        _mrsmc_step(x_est, alpha, k_3, a_g, dt, self.ref, self.ref_dot, self._p_ref,
+                    self._ref_config, integrator.substeps, integrator._work, integrator._ework,
+                    integrator._no_energy, self._law_constants(dt), self._filters, self._p3,
+                    self._out)
         self.a_g = a_g
-        g = self.gains
-        if dt != self._dt:
-            self._dt = dt
-            self._decay = math.exp(-dt / g.T_w) if g.T_w > 0 else 0.0
-            self._decay_f = math.exp(-dt / g.T_f) if g.T_f > 0 else 0.0
-        # the filter states, exact for their inputs held over dt
-        h = _tracked(x_est, self.ref, g.w1, g.q2, 0)
-        if g.T_w > 0:
-            self.qbar = h + self._decay * (self.qbar - h)
-            h -= self.qbar
-        if g.T_f > 0:
-            self.f_lag = h + self._decay_f * (self.f_lag - h)
-        return self.compute(x_est, alpha, k_3, a_g)
+        return self._limited()
 
     def compute(self, x_est: np.ndarray, alpha: float, k_3: float, a_g: float) -> float:
         """U (N) from eq. 14 at the current reference state; applies the limits."""
-        _derivative_row(self.ref, a_g, 0.0, self._p_ref, self._ref_config, self.ref_dot)
-        g = self.gains
-        self._p3[0] = self._c3
-        self._p3[1] = alpha * k_3
-        self._p3[2] = (1.0 - alpha) * k_3 * self._Dy3
-        m_s, m_a, k_a, c_a = self._consts
-        _control_law(x_est, self._p3, self.ref, self.ref_dot, a_g, g.C_c, g.a, g.b, g.w1, g.w2,
-                     g.D, g.sharpness, m_s, m_a, k_a, c_a, self.qbar, g.T_w, self.f_lag, g.T_f,
-                     g.q2, self._out)
-        U = self._out[0]
-        self.U_unlimited = U
-        flag = 0
-        if math.isfinite(self.stroke_limit):
-            U_max = self._stroke_constraint(x_est[3], x_est[7], self._out[4], k_a, c_a, m_s)
-            if (U - U_max) * (1.0 if x_est[3] >= 0 else -1.0) > 0:
-                U = U_max
-                flag |= SAT_STROKE
-        if abs(U) > self.force_limit:
-            U = math.copysign(self.force_limit, U)
-            flag |= SAT_FORCE
-        self.U = U
-        self.saturation = flag
+        _law_and_limits(x_est, alpha, k_3, a_g, self.ref, self.ref_dot, self._p_ref,
+                        self._ref_config, self._law_constants(self._dt), self._filters,
+                        self._p3, self._out)
+        return self._limited()
+
+    def _limited(self) -> float:
+        out = self._out
+        self.U_unlimited = out[_LAW_U]
+        self.U = U = out[_LAW_U_LIMITED]
+        self.saturation = int(out[_LAW_FLAGS])
         return U
 
     def _stroke_constraint(self, x4: float, v4: float, G: float, k_a: float, c_a: float,
@@ -473,17 +581,8 @@ class MRSMC:
         (1/m_a + 1/m_3), so U <= F_d + s (a_max + s G/m_3) / (1/m_a + 1/m_3) in
         the outward sense. Beyond x_lim, v_max = 0: the constraint pushes back.
         """
-        s = 1.0 if x4 >= 0 else -1.0
-        room = STROKE_MARGIN * self.stroke_limit - s * x4
-        v_max = math.sqrt(2.0 * self.braking * room) if room > 0 else 0.0
-        v = s * v4
-        a_max = STROKE_PULL * (v_max - v)
-        if v > 0:
-            a_max -= self.braking * min(1.0, v / v_max) if v_max > 0 else self.braking
-        if room < 0:
-            a_max += STROKE_PULL ** 2 * room
-        F_d = k_a * x4 + c_a * v4
-        return F_d + s * (a_max + s * G / m_s) / self._kappa_u
+        return _stroke_bound(x4, v4, G, k_a, c_a, m_s, self.stroke_limit, self.braking,
+                             self._kappa_u)
 
     @property
     def sliding_surface(self) -> float:

@@ -212,6 +212,16 @@ class InputGuard:
                 return name, v
         return None
 
+    def bounds(self):
+        """(lo, hi): numpy arrays such that ``lo[j] <= v <= hi[j]`` holds exactly when
+        :meth:`bad` admits the value v of input j (for a compiled check of all inputs at
+        once: ``admit_inputs`` of the physics core's ``control`` module)."""
+        import numpy as np
+        lo = [-bound if positive is None else (max(-bound, 0.0) if positive is False
+                                                else math.ulp(0.0))   # > 0: the least double
+              for _, bound, positive in self.checks]
+        return np.array(lo, dtype=float), np.array([b for _, b, _ in self.checks], dtype=float)
+
     @staticmethod
     def message(name: str, value: float) -> str:
         kind = "out-of-range" if math.isfinite(value) else "non-finite"

@@ -54,6 +54,11 @@ class AmdController(Fmi2Slave):
 
     description = ("Model-reference sliding-mode controller (MRSMC) of the active mass damper; "
                    "reference model: the structure with the passive TMD")
+    #: under amd-cosim's export library: U ... U_unlimited written in place into its output
+    #: buffer, and the inputs read from its input buffer (amd_fmi.AmdSlave)
+    buffer_attributes = ("_out",)
+    direct_inputs = tuple(n for n, _, _ in _STATE_INPUTS) + (
+        "est_k_3", "est_alpha", "a_g", "health_alarm", "safe_mode_reset", "actuator_force")
     state_attributes = ("_ctrl", "_out", "_x", "saturation", "saturated_steps", "_derived",
                         "_safe", "_valid", "safe_mode", "safe_mode_reason", "safe_mode_at",
                         "_input_logged")
@@ -89,6 +94,12 @@ class AmdController(Fmi2Slave):
                              + ["est_k_3", "est_alpha", "a_g", "health_alarm", "safe_mode_reset"])
         self._valid = np.zeros(len(self._input_names))
         self._guard = InputGuard(self, self._input_names)
+        # the guard's ranges and where each admitted input goes in the state vector, for
+        # the compiled check of the common case (core.control.admit_inputs)
+        self._lo, self._hi = self._guard.bounds()
+        self._dest = np.array([i for _, i, _ in _STATE_INPUTS]
+                              + [-1] * (len(self._input_names) - len(_STATE_INPUTS)), dtype=np.intp)
+        self._inputs_array = None
         self._out = np.zeros(6)
         for j, (name, unit, text) in enumerate((
                 ("U", "N", "actuator force U on the damper mass (reaction on floor 3)"),
@@ -164,29 +175,47 @@ class AmdController(Fmi2Slave):
                      "held (logged once per run of refusals)", Fmi2Status.warning)
             self._input_logged = True
 
+    def bind_input_buffer(self, values):
+        """Under amd-cosim's export library: the inputs are read from its buffer (a numpy
+        view), checked and copied in one compiled call when all are admissible."""
+        super().bind_input_buffer(values)
+        self._inputs_array = values
+
     def step(self, current_time, step_size):
-        self._inputs(current_time)
         valid = self._valid
         x = self._x
-        for j, (name, i, _) in enumerate(_STATE_INPUTS):
-            x[i] = valid[j]
+        inputs = self._inputs_array
+        if inputs is not None and core.control.admit_inputs(inputs, self._lo, self._hi, valid,
+                                                             x, self._dest):
+            # the common case (InputGuard.bad() is None): valid and x written by the check
+            self._input_logged = False
+            load_cell = inputs[-1]
+        else:
+            if inputs is not None:     # the guard and the hold read the attributes
+                self.__dict__.update(zip(self.direct_inputs, inputs.tolist()))
+            self._inputs(current_time)
+            for j, (name, i, _) in enumerate(_STATE_INPUTS):
+                x[i] = valid[j]
+            load_cell = float(self.actuator_force)
         n = len(_STATE_INPUTS)
         k_3, alpha, a_g, alarm, reset = valid[n], valid[n + 1], valid[n + 2], valid[n + 3], valid[n + 4]
         c = self._ctrl
         c.step(x, alpha, k_3, a_g, step_size)
         safe = self._safe
+        S = c.sliding_surface
         U = safe.apply(current_time + step_size, step_size, c.U, c.U_unlimited, alarm, reset,
-                       float(self.actuator_force), stroke=x[3], stroke_rate=x[7],
-                       surface=c.sliding_surface)
+                       load_cell, stroke=x[3], stroke_rate=x[7], surface=S)
         safe.publish(self)
         out = self._out
+        ref = c.ref
         out[0] = U
-        out[1] = c.sliding_surface
+        out[1] = S
         out[2] = c.tracking_error
-        out[3] = c.ref[2]
-        out[4] = c.ref[3]
+        out[3] = ref[2]
+        out[4] = ref[3]
         out[5] = c.U_unlimited
-        for j in range(1, 6):            # no non-finite output with status OK
-            if not math.isfinite(out[j]):
-                out[j] = 0.0
+        if not math.isfinite(S + out[2] + out[3] + out[4] + out[5]):
+            for j in range(1, 6):        # no non-finite output with status OK
+                if not math.isfinite(out[j]):
+                    out[j] = 0.0
         count_saturation(self, c.saturation)
