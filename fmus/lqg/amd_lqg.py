@@ -82,6 +82,10 @@ class AmdLqg(Fmi2Slave):
 
     description = ("LQG (H2) controller of the active mass damper: LQR on the linearised frame "
                    "and a steady-state Kalman filter of the four measured absolute accelerations")
+    #: under amd-cosim's export library: the outputs written in place into its output
+    #: buffer, the inputs read from its input buffer (amd_fmi.AmdSlave)
+    buffer_attributes = ("_out",)
+    direct_inputs = _MEASUREMENTS + ("health_alarm", "safe_mode_reset", "actuator_force")
     state_attributes = ("_ctrl", "_y", "_out", "saturation", "saturated_steps", "_derived",
                         "_safe", "safe_mode", "safe_mode_reason", "safe_mode_at",
                         "refused_measurements", "_input_logged")
@@ -122,6 +126,12 @@ class AmdLqg(Fmi2Slave):
                               "range: no filter update)")
         self._inputs = _MEASUREMENTS + ("health_alarm", "safe_mode_reset")
         self._guard = InputGuard(self, self._inputs)
+        # for the compiled check of the common case (core.control.admit_inputs): the guard's
+        # ranges, the admitted values, where the measurements go (y)
+        self._lo, self._hi = self._guard.bounds()
+        self._valid = np.zeros(len(self._inputs))
+        self._dest = np.array([0, 1, 2, 3] + [-1] * (len(self._inputs) - 4), dtype=np.intp)
+        self._inputs_array = None
         self._input_logged = False
         self._safe = None
         self._derived = {"regulator_spectral_radius": 0.0, "estimator_spectral_radius": 0.0}
@@ -168,11 +178,28 @@ class AmdLqg(Fmi2Slave):
                      Fmi2Status.warning)
             self._input_logged = True
 
+    def bind_input_buffer(self, values):
+        """Under amd-cosim's export library: the inputs are read from its buffer (a numpy
+        view), checked and copied in one compiled call when all are admissible."""
+        super().bind_input_buffer(values)
+        self._inputs_array = values
+
     def step(self, current_time, step_size):
         c = self._ctrl
         if abs(step_size - c.h) > 1e-9 * c.h:
             raise ValueError(f"step size {step_size:g} s: the design is discretised for "
                              f"design_step = {c.h:g} s (set design_step)")
+        inputs = self._inputs_array
+        if inputs is not None and core.control.admit_inputs(inputs, self._lo, self._hi,
+                                                             self._valid, self._y, self._dest):
+            # the common case (InputGuard.bad() is None): y written by the check
+            self._input_logged = False
+            valid = self._valid
+            c.alarm, c.reset = valid[4], valid[5]
+            self._finish_step(current_time, step_size, inputs[-1])
+            return
+        if inputs is not None:         # the guard and the hold read the attributes
+            self.__dict__.update(zip(self.direct_inputs, inputs.tolist()))
         y = self._y
         y[0] = self.measured_acceleration_1
         y[1] = self.measured_acceleration_2
@@ -192,9 +219,14 @@ class AmdLqg(Fmi2Slave):
         else:
             self._input_logged = False
             c.alarm, c.reset = alarm, reset
-        c.t_end, c.dt, c.load_cell = current_time + step_size, step_size, float(self.actuator_force)
+        self._finish_step(current_time, step_size, float(self.actuator_force))
+
+    def _finish_step(self, current_time, step_size, load_cell):
+        """The law and the safe mode on the checked inputs; the outputs."""
+        c = self._ctrl
+        c.t_end, c.dt, c.load_cell = current_time + step_size, step_size, load_cell
         out = self._out
-        out[0] = c.step(y)
+        out[0] = c.step(self._y)
         self._safe.publish(self)
         out[1] = c.U_unlimited if math.isfinite(c.U_unlimited) else 0.0
         xf = c.x_filt
@@ -202,8 +234,9 @@ class AmdLqg(Fmi2Slave):
         out[3] = xf[1] - xf[0]
         out[4] = xf[2] - xf[1]
         out[5] = xf[3]
-        for j in range(1, 6):            # no non-finite output with status OK
-            if not math.isfinite(out[j]):
-                out[j] = 0.0
+        if not math.isfinite(out[2] + out[3] + out[4] + out[5]):
+            for j in range(2, 6):        # no non-finite output with status OK
+                if not math.isfinite(out[j]):
+                    out[j] = 0.0
         count_saturation(self, c.saturation)
         self.refused_measurements = int(c.refused_measurements)
