@@ -416,10 +416,12 @@ def _bench_bridge(args: str):
 
 
 def test_the_readme_bridge_benchmark_runs(tmp_path):
-    """`python benchmarks/bench_bridge.py --no-loop` as the README shows it (from the
-    repository root); a benchmark: only its output's shape is checked, never a time."""
-    out, summary = _bench_bridge(" --no-loop")
+    """`python benchmarks/bench_bridge.py --no-loop --calls 20000 --repeat 1` as the README
+    shows it (from the repository root; the quick form, seconds instead of the defaults'
+    minute); a benchmark: only its output's shape is checked, never a time."""
+    out, summary = _bench_bridge(" --no-loop --calls 20000 --repeat 1")
     assert "loop" not in summary and "bridge per fmi2DoStep" in out
+    assert all(r["steps"] == 2000 for r in summary["per_call"].values())   # calls / 10
 
 
 def test_the_bridge_benchmark_prints_every_figure_of_the_issue():

@@ -97,13 +97,15 @@ class AmdSlave(_PythonFmuSlave):
     refusal_action = "its last valid value is held"
     #: all the input ports, in declaration order, if :meth:`step` reads them from
     #: ``self._input_view`` when it is not None (under the export library: a memoryview of
-    #: its input buffer; the attributes are then refreshed only for the other entry points)
+    #: its input buffer, ``self._input_array`` the same as a numpy view; the attributes are
+    #: then refreshed only for the other entry points)
     direct_inputs: tuple[str, ...] = ()
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self._step_warning = None     # set in a step: True (warning logged) or (name, value)
         self._input_view = None       # the C input buffer (direct_inputs), under the library
+        self._input_array = None      # the same as a numpy view (for compiled checks)
         self._units: dict[str, str] = {}
         self._depends: dict[str, tuple[str, ...] | None] = {}
         self._failure: str | None = None
@@ -254,13 +256,14 @@ class AmdSlave(_PythonFmuSlave):
         """The export library's input buffer (a numpy view, inputs in declaration order;
         only for a slave with :attr:`direct_inputs`), or None."""
         if values is None:
-            self._input_view = None
+            self._input_view = self._input_array = None
             return
         names = tuple(v.name for v in self.vars.values() if v.causality == Fmi2Causality.input)
         if names != tuple(self.direct_inputs):
             raise RuntimeError(f"{type(self).__name__}.direct_inputs {self.direct_inputs} "
                                f"are not its inputs {names}")
         self._input_view = memoryview(values).cast("B").cast("d")
+        self._input_array = values
 
     # -- model description --------------------------------------------------
     def to_xml(self, model_options=dict()) -> Element:

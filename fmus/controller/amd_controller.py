@@ -99,7 +99,6 @@ class AmdController(Fmi2Slave):
         self._lo, self._hi = self._guard.bounds()
         self._dest = np.array([i for _, i, _ in _STATE_INPUTS]
                               + [-1] * (len(self._input_names) - len(_STATE_INPUTS)), dtype=np.intp)
-        self._inputs_array = None
         self._out = np.zeros(6)
         for j, (name, unit, text) in enumerate((
                 ("U", "N", "actuator force U on the damper mass (reaction on floor 3)"),
@@ -175,16 +174,10 @@ class AmdController(Fmi2Slave):
                      "held (logged once per run of refusals)", Fmi2Status.warning)
             self._input_logged = True
 
-    def bind_input_buffer(self, values):
-        """Under amd-cosim's export library: the inputs are read from its buffer (a numpy
-        view), checked and copied in one compiled call when all are admissible."""
-        super().bind_input_buffer(values)
-        self._inputs_array = values
-
     def step(self, current_time, step_size):
         valid = self._valid
         x = self._x
-        inputs = self._inputs_array
+        inputs = self._input_array
         if inputs is not None and core.control.admit_inputs(inputs, self._lo, self._hi, valid,
                                                              x, self._dest):
             # the common case (InputGuard.bad() is None): valid and x written by the check

@@ -131,7 +131,6 @@ class AmdLqg(Fmi2Slave):
         self._lo, self._hi = self._guard.bounds()
         self._valid = np.zeros(len(self._inputs))
         self._dest = np.array([0, 1, 2, 3] + [-1] * (len(self._inputs) - 4), dtype=np.intp)
-        self._inputs_array = None
         self._input_logged = False
         self._safe = None
         self._derived = {"regulator_spectral_radius": 0.0, "estimator_spectral_radius": 0.0}
@@ -178,18 +177,12 @@ class AmdLqg(Fmi2Slave):
                      Fmi2Status.warning)
             self._input_logged = True
 
-    def bind_input_buffer(self, values):
-        """Under amd-cosim's export library: the inputs are read from its buffer (a numpy
-        view), checked and copied in one compiled call when all are admissible."""
-        super().bind_input_buffer(values)
-        self._inputs_array = values
-
     def step(self, current_time, step_size):
         c = self._ctrl
         if abs(step_size - c.h) > 1e-9 * c.h:
             raise ValueError(f"step size {step_size:g} s: the design is discretised for "
                              f"design_step = {c.h:g} s (set design_step)")
-        inputs = self._inputs_array
+        inputs = self._input_array
         if inputs is not None and core.control.admit_inputs(inputs, self._lo, self._hi,
                                                              self._valid, self._y, self._dest):
             # the common case (InputGuard.bad() is None): y written by the check
