@@ -436,3 +436,50 @@ def test_the_bridge_benchmark_prints_every_figure_of_the_issue():
                  "0.3 s run through the three FMUs", "ratio FMU loop / in-process loop",
                  "load average at start"):
         assert text in out, text
+
+
+def test_the_controllers_compiled_input_check_admits_exactly_what_the_guard_admits():
+    """``control.admit_inputs`` with ``InputGuard.bounds`` (the controller FMUs' fast path
+    on the C input buffer) against ``InputGuard.bad`` value by value, at and around every
+    bound, for NaN, infinities and -0.0; when one value fails nothing is written."""
+    import importlib.util
+    import math
+    from amdcosim_physics.control import admit_inputs
+    spec = importlib.util.spec_from_file_location(
+        "guard_of_the_check", build.fmu_sources_root() / "common" / "amd_guard.py")
+    guard = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(guard)
+
+    class Slave:
+        pass
+    names = ["est_displacement_3", "est_k_3", "est_alpha", "a_g", "health_alarm"]
+    slave = Slave()
+    g = guard.InputGuard(slave, names)
+    lo, hi = g.bounds()
+    # a rule with positive=True (none of the controllers' inputs has one): lo is the least
+    # double above 0
+    guard.INPUT_POSITIVE["a_g"] = True
+    try:
+        lo_strict, _ = guard.InputGuard(slave, names).bounds()
+    finally:
+        del guard.INPUT_POSITIVE["a_g"]
+    assert lo_strict[3] > 0 and np.nextafter(lo_strict[3], -1.0) == 0.0
+    for j, name in enumerate(names):
+        bound = guard.INPUT_RANGES[name]
+        for v in (0.0, -0.0, 1e-300, -1e-300, bound, -bound, np.nextafter(bound, np.inf),
+                  np.nextafter(-bound, -np.inf), np.nextafter(bound, 0.0), 0.5 * bound,
+                  -0.5 * bound, math.inf, -math.inf, math.nan):
+            for k, n in enumerate(names):       # the others at an admissible value
+                setattr(slave, n, 0.25 * guard.INPUT_RANGES[n])
+            setattr(slave, name, v)
+            values = np.array([float(getattr(slave, n)) for n in names])
+            valid, x = np.full(len(names), 7.0), np.full(11, 7.0)
+            dest = np.array([3, -1, -1, 5, -1], dtype=np.intp)
+            ok = admit_inputs(values, lo, hi, valid, x, dest)
+            assert ok == (g.bad() is None), (name, v)
+            if ok:
+                np.testing.assert_array_equal(valid, values)
+                assert x[3] == values[0] and x[5] == values[3]
+                assert np.all(np.delete(x, [3, 5]) == 7.0)
+            else:
+                assert np.all(valid == 7.0) and np.all(x == 7.0)
