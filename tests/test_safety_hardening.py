@@ -129,7 +129,9 @@ def test_estimator_refuses_huge_measurement_and_recovers(fmu_dir, elcentro_490):
     # found by the fuzz suite: an admissible but absurd 1.5 kg floor; SciPy's Riccati solver
     # fails, and the refusal names what was set
     ("lqg", "m_1", 1.4960805522182323, ["no finite solution", "m_1 = 1.4960805522182323"]),
-    ("controller", "T_f", 1e-300, ["no finite solution", "T_f = 1e-300"]),
+    # found by the fuzz suite too (q2 != 0 sent 1/T_f = inf into the zero dynamics): the core's
+    # gain check now refuses a filter time constant between 0 and a microsecond by name
+    ("controller", "T_f", 1e-300, ["T_f = 1e-300", "0 (no filter) or at least 1e-06 s"]),
     ("ground_motion", "pga", math.inf, ["pga = inf"]),
 ])
 def test_parameter_refused_with_name_value_and_range(fmu_dir, fmu, name, value, words):
