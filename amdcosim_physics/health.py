@@ -18,9 +18,10 @@ bit  name                    condition
 4    ``ALARM_NON_FINITE``    a non-finite estimate or NIS
 8    ``ALARM_OUT_OF_BOUNDS`` an estimate outside its physical bounds (displacement,
                              velocity, |z| beyond 1.5 times the Bouc-Wen bound of the
-                             estimated A, beta, gamma, parameters beyond
-                             ``parameter_factor`` times or below 1/``parameter_factor``
-                             of their nominal values)
+                             estimated A, beta, gamma, k_1..k_3, alpha, A beyond
+                             ``parameter_factor`` f times or below 1/f of their nominal
+                             values, beta and gamma beyond f^(n-1) or below 1/f^(n-1)
+                             (:func:`shape_parameter_factor`)
 16   ``ALARM_NO_DATA``       ``max_refused`` consecutive steps with refused measurements
 ==== ======================= ==========================================================
 
@@ -35,9 +36,11 @@ for m = 6 (the eq. 18 pseudo-observation is computed from the filter's own
 posterior, so it is not independent), and during strong motion, while the
 parameters converge, the filter is overconfident: over fault-free runs of
 five records at 490 Gal the 0.2 s window mean reached 23, 3.2 times the
-chi-square bound of probability 1e-6 (7.23). The bound is therefore
-multiplied by ``nis_inflation`` = 5: an empirical threshold, 1.56 times the
-worst fault-free window measured (docs/safety.md), no longer a probability.
+chi-square bound of probability 1e-6 (7.23) with the paper's gains, and 11.8
+times it with the practical gains in San Fernando's pulse (the filter's beta
+and gamma at 2 % of nominal). The bound is therefore multiplied by
+``nis_inflation`` = 15: an empirical threshold, 1.27 times the worst fault-free
+window measured (docs/safety.md), no longer a probability.
 """
 from __future__ import annotations
 
@@ -64,8 +67,10 @@ ALARM_NAMES = {ALARM_NIS: "innovation (windowed NIS) beyond its chi-square bound
 
 @njit(cache=True)
 def _state_checks(x, P, parameters, nominal, n_exponent, max_var, max_displacement,
-                  max_velocity, factor):
-    """Alarm bits 2, 4, 8 of the module docstring for one estimate (no allocation)."""
+                  max_velocity, factor, shape_factor):
+    """Alarm bits 2, 4, 8 of the module docstring for one estimate (no allocation):
+    k_1..k_3, alpha, A within ``factor`` of nominal, beta and gamma within
+    ``shape_factor`` (:func:`shape_parameter_factor`)."""
     bits = 0
     for i in range(8):
         d = P[i, i]
@@ -82,7 +87,8 @@ def _state_checks(x, P, parameters, nominal, n_exponent, max_var, max_displaceme
             bits |= ALARM_NON_FINITE
         elif nominal[j] != 0.0:          # a zero nominal (beta or gamma = 0) stays 0
             r = parameters[j] / nominal[j]
-            if not (1.0 / factor <= r <= factor):
+            f = factor if j < 5 else shape_factor
+            if not (1.0 / f <= r <= f):
                 bits |= ALARM_OUT_OF_BOUNDS
     shape = parameters[5] + parameters[6]
     if shape > 0 and parameters[4] > 0:
@@ -91,6 +97,20 @@ def _state_checks(x, P, parameters, nominal, n_exponent, max_var, max_displaceme
             if abs(x[8 + i]) > 1.5 * ratio ** (1.0 / n_exponent[i]):
                 bits |= ALARM_OUT_OF_BOUNDS
     return bits
+
+
+def shape_parameter_factor(factor: float, n_exponent) -> float:
+    """The bound on beta and gamma (factor of nominal) that matches ``factor`` on A.
+
+    Along the Bouc-Wen scaling symmetry z -> z/lambda (docs/estimator.md, Finding 1)
+    A moves as 1/lambda but beta and gamma as lambda^(n-1): with A held within
+    ``factor`` of nominal, the symmetry alone takes them anywhere within
+    ``factor``^(n-1) of theirs, with no change in any response. Bounding them by
+    ``factor`` bounded lambda within factor^(1/(n-1)) (2.1 for 20 and n = 5), a move
+    that no measurement can see; for n <= 2 they keep the bound of A.
+    """
+    log_f = math.log(factor) * max(1.0, float(np.max(np.asarray(n_exponent, dtype=float))) - 1.0)
+    return math.exp(log_f) if log_f < 700.0 else math.inf
 
 
 def chi2_upper_quantile(probability: float, dof: float) -> float:
@@ -110,7 +130,7 @@ class HealthSettings:
 
     window_steps: int = 200                  # W: NIS window, 0.2 s at 1 kHz
     false_alarm_probability: float = 1e-6    # per window of the chi-square test
-    nis_inflation: float = 5.0               # bound = inflation x chi-square quantile
+    nis_inflation: float = 15.0              # bound = inflation x chi-square quantile
     warmup_steps: int = 0                    # steps without NIS test (after the first window)
     max_refused: int = 20                    # consecutive steps without a measurement update
     max_repairs: int = 20                    # consecutive covariance repairs
@@ -142,7 +162,8 @@ class HealthSettings:
 # the monitor's state, in two arrays the kernel updates in place (no allocation per step)
 _F_SUM, _F_DOF_SUM, _F_STATISTIC, _F_INFLATION, _F_Z, _F_MAX_VAR, _F_MAX_DISPLACEMENT, \
     _F_MAX_VELOCITY, _F_FACTOR, _F_NOMINAL, _F_N_EXPONENT = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 16
-_F_SIZE = 19
+_F_SHAPE_FACTOR = 19
+_F_SIZE = 20
 _I_POS, _I_STEPS, _I_REFUSED_RUN, _I_REPAIR_RUN, _I_BITS, _I_SEEN, _I_FIRST_ALARM, \
     _I_WINDOW, _I_WARMUP, _I_MAX_REFUSED, _I_MAX_REPAIRS = range(11)
 _I_SIZE = 11
@@ -201,7 +222,8 @@ def _monitor_update(nis, dof, refused, repaired, x, P, parameters, fs, js, ring)
         bits |= ALARM_COVARIANCE
     bits |= _state_checks(x, P, parameters, fs[_F_NOMINAL:_F_NOMINAL + 7],
                           fs[_F_N_EXPONENT:_F_N_EXPONENT + 3], fs[_F_MAX_VAR],
-                          fs[_F_MAX_DISPLACEMENT], fs[_F_MAX_VELOCITY], fs[_F_FACTOR])
+                          fs[_F_MAX_DISPLACEMENT], fs[_F_MAX_VELOCITY], fs[_F_FACTOR],
+                          fs[_F_SHAPE_FACTOR])
     js[_I_BITS] = bits
     js[_I_SEEN] |= bits
     if bits and js[_I_FIRST_ALARM] < 0:
@@ -233,6 +255,8 @@ class HealthMonitor:
         fs[_F_MAX_DISPLACEMENT] = s.max_displacement
         fs[_F_MAX_VELOCITY] = s.max_velocity
         fs[_F_FACTOR] = s.parameter_factor
+        fs[_F_SHAPE_FACTOR] = shape_parameter_factor(s.parameter_factor,
+                                                     fs[_F_N_EXPONENT:_F_N_EXPONENT + 3])
         js = np.zeros(_I_SIZE, dtype=np.int64)
         js[_I_FIRST_ALARM] = -1
         js[_I_WINDOW] = int(s.window_steps)

@@ -1,10 +1,11 @@
 """False alarms of the safety layer on fault-free runs (printed, never asserted).
 
 ``python benchmarks/safety_false_alarms.py [--duration 40] [--seeds 0,1]
-[--gains practical --force-limit 3e6]``
+[--gains practical --force-limit 3e6 [--stroke-limit 0.7]]``
 
 The closed loop in-process on the physics core, with the same classes the FMUs
-wrap (plant simulator with its physical actuator, UKF told the applied force,
+wrap (plant simulator with its physical actuator and, with a stroke limit, its end-stops
+there, UKF told the applied force,
 MRSMC, HealthMonitor, SafetySupervisor with the controller FMU's default
 thresholds and the gain set's release, the load-cell check ActuatorMonitor),
 over El Centro (both versions) and the
@@ -17,6 +18,7 @@ and |S| against the supervisor's alarms, and whether the supervisor switched.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import time
 from pathlib import Path
@@ -24,8 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from amdcosim_physics import (GAIN_SETS, MRSMC, PARAMETER_NAMES, RESPONSE, Actuator, BoucWenUKF,
-                              HealthMonitor, ObserverSettings, PlantModel, PlantSimulator,
-                              SafetySupervisor, SupervisorSettings)
+                              HealthMonitor, HealthSettings, ObserverSettings, ParameterError,
+                              PlantModel, PlantSimulator, SafetySupervisor, SupervisorSettings)
 from amdcosim_physics.health import ALARM_NIS
 from amdcosim_physics.supervisor import (PAPER_AMD_ALARMS, REASON_ACTUATOR, SAFE_MODE_FOR_GAINS,
                                          ActuatorMonitor)
@@ -49,13 +51,17 @@ def records():
 
 
 def run(a_g: np.ndarray, dt: float, seed: int, gains: str = "default",
-        force_limit: float = math.inf) -> dict:
+        force_limit: float = math.inf, stroke_limit: float = math.inf,
+        health: HealthSettings | None = None) -> dict:
     model = PlantModel.build(configuration="amd")
-    sim = PlantSimulator(model, noise_rms=0.05, noise_seed=seed,
+    # the plant's end-stops at the stroke limit (as the orchestrator sets stroke_max)
+    plant = model if math.isinf(stroke_limit) else model._replace(
+        damper=dataclasses.replace(model.damper, stroke_max=stroke_limit))
+    sim = PlantSimulator(plant, noise_rms=0.05, noise_seed=seed,
                          actuator=Actuator(force_limit=force_limit))
-    ctrl = MRSMC(model, GAIN_SETS[gains], force_limit=force_limit)
+    ctrl = MRSMC(model, GAIN_SETS[gains], force_limit=force_limit, stroke_limit=stroke_limit)
     ukf = BoucWenUKF(model, ObserverSettings(noise_rms=0.05))
-    mon = HealthMonitor(nominal=[ukf.nominal[p] for p in PARAMETER_NAMES],
+    mon = HealthMonitor(health, nominal=[ukf.nominal[p] for p in PARAMETER_NAMES],
                         n_exponent=model.structure.n)
     d = model.damper
     release = SAFE_MODE_FOR_GAINS[gains]
@@ -106,10 +112,21 @@ def main(argv=None):
     ap.add_argument("--seeds", default="0")
     ap.add_argument("--gains", default="default", choices=sorted(SAFE_MODE_FOR_GAINS))
     ap.add_argument("--force-limit", type=float, default=math.inf, help="N (default unlimited)")
+    ap.add_argument("--stroke-limit", type=float, default=math.inf, help="m (default unlimited)")
+    ap.add_argument("--nis-inflation", type=float, default=HealthSettings.nis_inflation,
+                    help="the estimator's health_nis_inflation (default %(default)g)")
     args = ap.parse_args(argv)
+    for name in ("force_limit", "stroke_limit"):
+        if not getattr(args, name) > 0:
+            ap.error(f"--{name.replace('_', '-')} {getattr(args, name)!r}: must be > 0")
+    try:
+        health = HealthSettings(nis_inflation=args.nis_inflation).validate()
+    except ParameterError as exc:
+        ap.error(f"--nis-inflation: {exc}")
     dt = 0.001
     print(f"fault-free, {args.duration:g} s at {1 / dt:g} Hz, {args.pga:g} m/s2, sensor noise "
-          f"0.05 m/s2, {args.gains} gains, force limit {args.force_limit:g} N")
+          f"0.05 m/s2, {args.gains} gains, force limit {args.force_limit:g} N, stroke limit "
+          f"{args.stroke_limit:g} m, NIS inflation {args.nis_inflation:g}")
     print(f"{'record':<34} {'seed':>4} {'windows':>7} {'alarms':>6} {'max NIS stat':>12} "
           f"{'max |U| MN':>10} {'max |x4| m':>10} {'max |S| m/s':>11} {'load cell N':>11} "
           f"{'switch':>8} {'wall s':>7}")
@@ -118,7 +135,7 @@ def main(argv=None):
         a_g = rec.scaled_to(args.pga).on_grid(dt, args.duration)
         for seed in [int(s) for s in args.seeds.split(",")]:
             t0 = time.perf_counter()
-            r = run(a_g, dt, seed, args.gains, args.force_limit)
+            r = run(a_g, dt, seed, args.gains, args.force_limit, args.stroke_limit, health)
             pk = r["peaks"]
             total_w += r["windows"]
             total_a += r["nis_alarm_windows"]

@@ -36,7 +36,7 @@ def _feed(mon, nis_values, dof=6):
 
 def test_consistent_innovations_false_alarm_rate():
     """Chi-square(6) NIS: with the bound of probability 1e-2 (no inflation) the fraction of
-    windows in alarm is near 1e-2; with the defaults (1e-6, x2) there is none."""
+    windows in alarm is near 1e-2; with the defaults (1e-6, x15) there is none."""
     rng = np.random.default_rng(1)
     nis = rng.chisquare(6, 200_000)
     mon = HealthMonitor(HealthSettings(window_steps=200, false_alarm_probability=1e-2,
@@ -52,10 +52,11 @@ def test_consistent_innovations_false_alarm_rate():
 
 
 def test_inconsistent_innovations_detected_within_a_window():
-    """NIS 8 times too large (innovations 2.8 times the assumed std): the window mean 48
-    passes the default bound 5 x 7.23 = 36 within the window."""
+    """NIS 25 times too large (innovations 5 times the assumed std): the window mean 150
+    passes the default bound 15 x 7.23 = 108 within the window (once 70 % of it is new)."""
+    assert HealthMonitor().bound(1200) / 200 == pytest.approx(15 * 7.23, rel=2e-3)
     rng = np.random.default_rng(2)
-    nis = np.concatenate([rng.chisquare(6, 3000), 8 * rng.chisquare(6, 3000)])
+    nis = np.concatenate([rng.chisquare(6, 3000), 25 * rng.chisquare(6, 3000)])
     first = _feed(HealthMonitor(), nis)
     assert first is not None and 3000 <= first < 3200
 
@@ -150,6 +151,36 @@ def test_braking_ramp_hand_computed():
     expect[f <= 0] = 0.0
     np.testing.assert_allclose(out, expect, rtol=1e-12, atol=1e-9)
     assert sup.mode == MODE_SAFE
+
+
+def test_shape_parameters_bounded_as_the_bouc_wen_symmetry_allows():
+    """beta and gamma move as lambda^(n-1) along the scaling symmetry, A as 1/lambda
+    (docs/estimator.md): with A within the factor 20, they are bounded by 20^(n-1), not 20.
+    A parameter set equivalent to the nominal one (equivalent_parameters, lambda = 0.4:
+    beta and gamma at 0.4^4 = 0.026 of nominal) is no alarm; beta and gamma beyond 20^4,
+    or k, alpha, A beyond 20, are."""
+    from amdcosim_physics import equivalent_parameters
+    from amdcosim_physics.health import shape_parameter_factor
+    assert shape_parameter_factor(20.0, 5.0) == pytest.approx(20.0 ** 4)
+    assert shape_parameter_factor(20.0, [2.0, 5.0, 3.0]) == pytest.approx(20.0 ** 4)
+    assert shape_parameter_factor(20.0, 2.0) == pytest.approx(20.0)
+    assert shape_parameter_factor(20.0, 1.0) == pytest.approx(20.0)   # no symmetry in beta
+    assert shape_parameter_factor(1e300, 5.0) == math.inf
+    names = ("k_1", "k_2", "k_3", "alpha", "A", "beta", "gamma")
+    nominal = dict(zip(names, (9.3e7, 7.6e7, 6.2e7, 0.5, 1.0, 0.5, 0.5)))
+    nom = np.array(list(nominal.values()))
+    mon = HealthMonitor(nominal=nom, n_exponent=5.0)
+    eq = equivalent_parameters(nominal, 5.0, 0.4)
+    p = np.array([eq[k] for k in names])
+    assert p[5] / nom[5] == pytest.approx(0.4 ** 4)
+    assert mon.update(6.0, 6, False, False, X0, P0, p) == 0
+    for j, factor in ((5, 20.0 ** 4 * 1.01), (6, 1 / (20.0 ** 4 * 1.01)), (4, 20.2),
+                      (0, 1 / 20.2), (3, 1 / 20.2)):
+        q = nom.copy()
+        q[j] *= factor
+        assert mon.update(6.0, 6, False, False, X0, P0, q) & ALARM_OUT_OF_BOUNDS, names[j]
+        q[j] = nom[j] * (factor ** 0.99 if j >= 5 else 19.8 ** math.copysign(1, factor - 1))
+        assert not mon.update(6.0, 6, False, False, X0, P0, q) & ALARM_OUT_OF_BOUNDS, names[j]
 
 
 def test_zero_nominal_parameter_found_by_the_fuzz_suite():
