@@ -18,10 +18,10 @@ bit  name                    condition
 4    ``ALARM_NON_FINITE``    a non-finite estimate or NIS
 8    ``ALARM_OUT_OF_BOUNDS`` an estimate outside its physical bounds (displacement,
                              velocity, |z| beyond 1.5 times the Bouc-Wen bound of the
-                             estimated A, beta, gamma, k_1..k_3, alpha, A beyond
-                             ``parameter_factor`` f times or below 1/f of their nominal
-                             values, beta and gamma beyond f^(n-1) or below 1/f^(n-1)
-                             (:func:`shape_parameter_factor`)
+                             estimated A, beta, gamma; k_1..k_3, alpha, A beyond
+                             f = ``parameter_factor`` times or below 1/f of their
+                             nominal values; beta and gamma beyond f^(n-1) or below
+                             1/f^(n-1), :func:`shape_parameter_factor`)
 16   ``ALARM_NO_DATA``       ``max_refused`` consecutive steps with refused measurements
 ==== ======================= ==========================================================
 
