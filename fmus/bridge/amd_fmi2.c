@@ -29,14 +29,28 @@
  *   buffers at the end of every call that enters Python (doStep, initialisation, state).
  *   Any other value reference goes through Python.
  *
+ * Windows (win64, cross-compiled with mingw-w64 by `amd-cosim build`, binaries/win64/<id>.dll)
+ *   The same library behind `#ifdef _WIN32` with the smallest shim: the host's Python is the
+ *   loaded module (other than the python3.dll forwarder) that exports Py_IsInitialized, else
+ *   python3XY.dll is loaded from $AMD_COSIM_LIBPYTHON (required: the build, on Linux,
+ *   records no Windows path; the interpreter finds its own home and site-packages);
+ *   GetProcAddress for dlsym, GetModuleHandleEx(PIN) for RTLD_NODELETE, an SRW lock for the
+ *   mutex, file:///C:/... resource URIs and UTF-8 paths opened as wide strings.
+ *
  * Statuses: OK/Warning/Discard/Error as returned by the Python side; a Python exception
  * that escapes it is logged and returns fmi2Error; fmi2Fatal only for an instance whose
  * Python side is gone. Every message goes to the host's logger (debug-level OK messages
  * only when logging is on).
  */
+#ifdef _WIN32
+#define __USE_MINGW_ANSI_STDIO 1    /* C99 printf (%zu, %ls) linked statically from mingw */
+#include <windows.h>
+#include <psapi.h>                  /* K32EnumProcessModules (in KERNEL32 since Windows 7) */
+#else
 #define _GNU_SOURCE
 #include <dlfcn.h>
 #include <pthread.h>
+#endif
 #include <stdarg.h>
 #include <stddef.h>
 #include <stdint.h>
@@ -46,7 +60,11 @@
 #include <sys/types.h>
 #include <wchar.h>
 
+#ifdef _WIN32
+#define EXPORT __declspec(dllexport)
+#else
 #define EXPORT __attribute__((visibility("default")))
+#endif
 
 /* ---- FMI 2.0 types (from the standard; no SDK needed) ------------------------------ */
 typedef void *fmi2Component;
@@ -121,7 +139,15 @@ static struct {
     PyObject *None;
 } py;
 
+#ifdef _WIN32
+static SRWLOCK g_lock = SRWLOCK_INIT;
+#define LOCK() AcquireSRWLockExclusive(&g_lock)
+#define UNLOCK() ReleaseSRWLockExclusive(&g_lock)
+#else
 static pthread_mutex_t g_lock = PTHREAD_MUTEX_INITIALIZER;
+#define LOCK() pthread_mutex_lock(&g_lock)
+#define UNLOCK() pthread_mutex_unlock(&g_lock)
+#endif
 static int g_ready = 0;             /* the API is resolved and an interpreter is running */
 static int g_started_here = 0;      /* this library started the interpreter (never finalised) */
 static char g_error[1024];          /* why the runtime could not be set up */
@@ -195,7 +221,11 @@ static void python_log(void *instance, int status, const char *category, const c
 
 /* ---- finding and starting Python ------------------------------------------------------ */
 static void *sym(void *lib, const char *name, int required) {
+#ifdef _WIN32
+    void *p = (void *)GetProcAddress((HMODULE)lib, name);
+#else
     void *p = dlsym(lib, name);
+#endif
     if (p == NULL && required && !g_error[0])
         snprintf(g_error, sizeof g_error, "the Python runtime has no symbol %s", name);
     return p;
@@ -272,7 +302,12 @@ static int cfg_get(const char *cfg, const char *key, int n, char *out, size_t si
 }
 
 static char *read_file(const char *path) {
+#ifdef _WIN32
+    wchar_t wpath[4200];
+    FILE *f = MultiByteToWideChar(CP_UTF8, 0, path, -1, wpath, 4200) ? _wfopen(wpath, L"rb") : NULL;
+#else
     FILE *f = fopen(path, "rb");
+#endif
     if (!f) return NULL;
     fseek(f, 0, SEEK_END);
     long n = ftell(f);
@@ -286,6 +321,7 @@ static char *read_file(const char *path) {
     return buf;
 }
 
+#ifndef _WIN32
 /* Python-string literal of s (for the start-up script): backslashes and quotes escaped. */
 static void quote(const char *s, char *out, size_t size) {
     size_t j = 0;
@@ -297,17 +333,64 @@ static void quote(const char *s, char *out, size_t size) {
     out[j++] = '\'';
     out[j] = 0;
 }
+#endif
 
+#ifdef _WIN32
+static void pin_library(void) {
+    HMODULE self;
+    GetModuleHandleExW(GET_MODULE_HANDLE_EX_FLAG_PIN | GET_MODULE_HANDLE_EX_FLAG_FROM_ADDRESS,
+                       (LPCWSTR)(void *)&pin_library, &self);
+}
+
+/* The host's Python: a loaded module exporting Py_IsInitialized, other than the stable-ABI
+ * forwarder python3.dll (which lacks part of the API the bridge uses). */
+static void *host_python(void) {
+    HMODULE mods[1024];
+    DWORD bytes = 0;
+    if (!K32EnumProcessModules(GetCurrentProcess(), mods, sizeof mods, &bytes)) return NULL;
+    for (DWORD i = 0; i < bytes / sizeof(HMODULE) && i < 1024; ++i) {
+        wchar_t file[MAX_PATH];
+        DWORD n = GetModuleFileNameW(mods[i], file, MAX_PATH);
+        const wchar_t *base = file + n;
+        while (base > file && base[-1] != L'\\' && base[-1] != L'/') --base;
+        if (n == 0 || _wcsicmp(base, L"python3.dll") == 0 || _wcsicmp(base, L"python3_d.dll") == 0)
+            continue;
+        if (GetProcAddress(mods[i], "Py_IsInitialized") != NULL) return mods[i];
+    }
+    return NULL;
+}
+#else
 static void pin_library(void) {
     Dl_info info;
     if (dladdr((void *)&pin_library, &info) && info.dli_fname)
         dlopen(info.dli_fname, RTLD_NOW | RTLD_NOLOAD | RTLD_NODELETE);
 }
+#endif
 
 /* Make sure an interpreter runs (under g_lock). 1 on success, else g_error says why. */
 static int ensure_python(const char *cfg) {
     if (g_ready) return 1;
+#ifdef _WIN32
+    (void)cfg;                         /* its libpython, home and paths are the Linux build's */
+#endif
     void *lib = NULL;
+#ifdef _WIN32
+    lib = host_python();
+    if (lib == NULL) {
+        const wchar_t *env = _wgetenv(L"AMD_COSIM_LIBPYTHON");
+        if (env == NULL || !*env) {
+            snprintf(g_error, sizeof g_error, "no Python runtime: set AMD_COSIM_LIBPYTHON to the "
+                     "path of python3XY.dll (a Windows build records none)");
+            return 0;
+        }
+        lib = LoadLibraryExW(env, NULL, LOAD_WITH_ALTERED_SEARCH_PATH);
+        if (lib == NULL) {
+            snprintf(g_error, sizeof g_error, "cannot load the Python runtime %ls (from "
+                     "AMD_COSIM_LIBPYTHON): Windows error %lu", env, (unsigned long)GetLastError());
+            return 0;
+        }
+    }
+#else
     if (dlsym(RTLD_DEFAULT, "Py_IsInitialized") != NULL) {
         lib = RTLD_DEFAULT;                        /* the host already holds Python */
     } else {
@@ -327,8 +410,10 @@ static int ensure_python(const char *cfg) {
             return 0;
         }
     }
+#endif
     if (!resolve(lib)) return 0;
     if (!py.IsInitialized()) {
+#ifndef _WIN32  /* the build's home and site directories are Linux paths: Windows finds its own */
         char home[4096];
         const char *env_home = getenv("PYTHONHOME");
         if ((env_home == NULL || !*env_home) && py.SetPythonHome &&
@@ -337,11 +422,13 @@ static int ensure_python(const char *cfg) {
             whome = py.DecodeLocale(home, NULL);
             if (whome) py.SetPythonHome(whome);
         }
+#endif
         py.InitializeEx(0);
         if (!py.IsInitialized()) {
             snprintf(g_error, sizeof g_error, "the Python interpreter did not start");
             return 0;
         }
+#ifndef _WIN32
         /* the build environment's site directories (numpy, numba, scipy live there) */
         char dir[4096], q[8300], script[9000];
         for (int i = 0; cfg_get(cfg, "path", i, dir, sizeof dir); ++i) {
@@ -349,6 +436,7 @@ static int ensure_python(const char *cfg) {
             snprintf(script, sizeof script, "import site\nsite.addsitedir(%s)\n", q);
             py.RunSimpleString(script);
         }
+#endif
         g_started_here = 1;
         py.EvalSaveThread();               /* release the GIL; never taken back to finalise */
     }
@@ -425,6 +513,9 @@ static char *uri_to_path(const char *uri) {
     } else if (strncmp(p, "file:", 5) == 0) {
         p += 5;
     }
+#ifdef _WIN32
+    if (p[0] == '/' && p[1] && p[2] == ':') ++p;   /* file:///C:/dir -> C:/dir */
+#endif
     char *out = malloc(strlen(p) + 1);
     if (out == NULL) return NULL;
     size_t j = 0;
@@ -635,11 +726,11 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
             snprintf(err, sizeof err, "GUID %s does not match this FMU's %s", guid, want);
     }
     if (!err[0]) {
-        pthread_mutex_lock(&g_lock);
+        LOCK();
         int ok = ensure_python(cfg);
         if (ok) pin_library();
         else snprintf(err, sizeof err, "%s", g_error);
-        pthread_mutex_unlock(&g_lock);
+        UNLOCK();
         if (ok && !python_usable()) snprintf(err, sizeof err, "the Python runtime is finalising");
     }
     if (!err[0]) start_slave(c, cfg, resources, visible, err, sizeof err);
