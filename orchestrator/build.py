@@ -14,7 +14,10 @@ The linux64 binary is amd-cosim's own FMI export library (fmus/bridge/amd_fmi2.c
 compiled here with the system's C compiler ($AMD_COSIM_CC, else gcc or cc) and packed
 in place of pythonfmu's, with ``resources/amd_bridge.cfg`` recording where the FMU finds
 Python (docs/interoperability.md). Without a compiler the build says so and keeps
-pythonfmu's library. The win64 binary stays pythonfmu's (docs/interoperability.md).
+pythonfmu's library. The win64 binary is the same library cross-compiled with mingw-w64
+(``x86_64-w64-mingw32-gcc`` on PATH) into ``binaries/win64/<modelIdentifier>.dll``; without
+the cross-compiler (or without the linux64 library, whose configuration it shares) the
+FMU keeps pythonfmu's win64 binary and the build says so (docs/interoperability.md).
 """
 from __future__ import annotations
 
@@ -162,6 +165,39 @@ def compile_bridge(folder: Path, quiet: bool = False) -> Path | None:
     return None
 
 
+WIN64_CC = "x86_64-w64-mingw32-gcc"
+# a self-contained DLL: libgcc (and any winpthreads) linked in, so it imports only KERNEL32
+# and msvcrt; stripped, no timestamp, so the same source gives the same bytes
+WIN64_FLAGS = ["-shared", "-O2", "-std=c11", "-s", "-static", "-static-libgcc",
+               "-Wl,--no-insert-timestamp"]
+
+
+def compile_win64_bridge(folder: Path, quiet: bool = False) -> Path | None:
+    """Cross-compile the export library for win64 into ``folder``; None (and a plain
+    message) without the mingw-w64 cross-compiler: the FMUs keep pythonfmu's win64 binary."""
+    cc = shutil.which(WIN64_CC)
+    why = f"no {WIN64_CC} on PATH"
+    if cc is not None:
+        lib = Path(folder) / "amd_fmi2.dll"
+        proc = subprocess.run([cc, *WIN64_FLAGS, "-o", str(lib),
+                               str(fmu_sources_root() / BRIDGE_SOURCE)],
+                              capture_output=True, text=True)
+        if proc.returncode == 0:
+            return lib
+        why = f"{WIN64_CC} failed: {(proc.stderr or proc.stdout).strip()[-500:]}"
+    if not quiet:
+        print(f"amd-cosim build: {why}; the FMUs keep pythonfmu 0.7's win64 export library "
+              "(docs/interoperability.md)", file=sys.stderr)
+    return None
+
+
+def win64_library(fmu: Path | str) -> str:
+    """Which win64 export library an FMU carries: 'amd-cosim' or 'pythonfmu'."""
+    with zipfile.ZipFile(fmu) as z:
+        dll = [n for n in z.namelist() if n.startswith("binaries/win64/") and n.endswith(".dll")]
+        return "amd-cosim" if dll and b"AMD_COSIM_LIBPYTHON" in z.read(dll[0]) else "pythonfmu"
+
+
 def runtime_config(src: FmuSource, guid: str) -> str:
     """resources/amd_bridge.cfg: the slave's modules and where Python was at build time."""
     lines = ["# amd-cosim FMI export library: where this FMU finds Python (amd-cosim build).",
@@ -177,20 +213,25 @@ def runtime_config(src: FmuSource, guid: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def install_bridge(fmu: Path, library: Path, src: FmuSource) -> None:
-    """Replace the FMU's linux64 binary by the export library and add its configuration."""
+def install_bridge(fmu: Path, library: Path, src: FmuSource, win64: Path | None = None) -> None:
+    """Replace the FMU's linux64 binary (and, given ``win64``, its win64 binary) by the
+    export library and add its configuration."""
     from xml.etree import ElementTree
     with zipfile.ZipFile(fmu) as z:
         entries = [(info, z.read(info.filename)) for info in z.infolist()]
         md = ElementTree.fromstring(z.read("modelDescription.xml"))
     identifier = md.find("CoSimulation").get("modelIdentifier")
     binary = f"binaries/linux64/{identifier}.so"
+    dll = f"binaries/win64/{identifier}.dll"
+    replaced = (binary, BRIDGE_CONFIG) + ((dll,) if win64 is not None else ())
     tmp = fmu.with_suffix(".fmu.tmp")
     with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
         for info, data in entries:
-            if info.filename not in (binary, BRIDGE_CONFIG):
+            if info.filename not in replaced:
                 z.writestr(info, data)
         z.write(library, binary)
+        if win64 is not None:
+            z.write(win64, dll)
         z.writestr(BRIDGE_CONFIG, runtime_config(src, md.get("guid")))
     os.replace(tmp, fmu)
 
@@ -201,7 +242,8 @@ def export_library(fmu: Path | str) -> str:
         return "amd-cosim" if BRIDGE_CONFIG in z.namelist() else "pythonfmu"
 
 
-def build_one(name: str, out: Path | str = DEFAULT_OUT, bridge: Path | None = None) -> Path:
+def build_one(name: str, out: Path | str = DEFAULT_OUT, bridge: Path | None = None,
+              win64: Path | None = None) -> Path:
     """Build one FMU in this process (used by the child process)."""
     from pythonfmu.builder import FmuBuilder
 
@@ -214,7 +256,7 @@ def build_one(name: str, out: Path | str = DEFAULT_OUT, bridge: Path | None = No
         FmuBuilder.build_FMU(script, dest=dest, project_files=project_files,
                              canGetAndSetFMUstate=True, canSerializeFMUstate=True)
     if bridge is not None:
-        install_bridge(dest, Path(bridge), src)
+        install_bridge(dest, Path(bridge), src, Path(win64) if win64 else None)
     return dest
 
 
@@ -227,20 +269,27 @@ def build_all(out: Path | str = DEFAULT_OUT, names=None, quiet: bool = False) ->
     paths = []
     with tempfile.TemporaryDirectory(prefix="amdcosim_bridge_") as tmp:
         bridge = compile_bridge(Path(tmp))
+        # the win64 library reads the configuration installed with the linux64 one
+        win64 = compile_win64_bridge(Path(tmp)) if bridge is not None else None
         for name in names:
-            paths.append(_build_child(name, out, bridge, quiet))
+            paths.append(_build_child(name, out, bridge, quiet, win64))
     return paths
 
 
-def _build_child(name: str, out, bridge: Path | None, quiet: bool) -> Path:
+def _build_child(name: str, out, bridge: Path | None, quiet: bool,
+                 win64: Path | None = None) -> Path:
     cmd = [sys.executable, "-m", "amd_cosim.build", "--child", name, "--out", str(out)]
     if bridge is not None:
         cmd += ["--bridge", str(bridge)]
+        if win64 is not None:
+            cmd += ["--win64", str(win64)]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"building the {name} FMU failed:\n{proc.stdout}{proc.stderr}")
     if not quiet:
-        print(f"built {fmu_path(name, out)}", file=sys.stderr)
+        fmu = fmu_path(name, out)
+        print(f"built {fmu} (linux64: {export_library(fmu)}, win64: {win64_library(fmu)} "
+              "export library)", file=sys.stderr)
     return fmu_path(name, out)
 
 
@@ -267,9 +316,10 @@ def main(argv=None):
     ap.add_argument("--child", help=argparse.SUPPRESS)
     ap.add_argument("--out", default=str(DEFAULT_OUT))
     ap.add_argument("--bridge", help=argparse.SUPPRESS)
+    ap.add_argument("--win64", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
-        build_one(args.child, args.out, args.bridge)
+        build_one(args.child, args.out, args.bridge, args.win64)
     else:
         build_all(args.out)
 
