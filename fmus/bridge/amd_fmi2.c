@@ -380,7 +380,7 @@ static int ensure_python(const char *cfg) {
         const wchar_t *env = _wgetenv(L"AMD_COSIM_LIBPYTHON");
         if (env == NULL || !*env) {
             snprintf(g_error, sizeof g_error, "no Python runtime: set AMD_COSIM_LIBPYTHON to the "
-                     "path of python3XY.dll (a Windows build records none)");
+                     "path of python3XY.dll (the build records none for Windows)");
             return 0;
         }
         lib = LoadLibraryExW(env, NULL, LOAD_WITH_ALTERED_SEARCH_PATH);
