@@ -47,7 +47,7 @@ def test_build_packs_the_export_library(fmu_dir, name):
     assert build.export_library(fmu_dir / f"{name}.fmu") == "amd-cosim"
     assert len(so) == 1 and elf[:4] == b"\x7fELF"
     assert b"libpythonfmu" not in elf and b"pythonfmu::" not in elf     # not pythonfmu's binary
-    assert any(n.startswith("binaries/win64/") for n in names)           # win64 too (ours with mingw, else pythonfmu's: test_bridge_win64.py)
+    assert any(n.startswith("binaries/win64/") for n in names)           # win64 too: test_bridge_win64.py
     fields = dict(line.split("=", 1) for line in cfg.splitlines() if "=" in line and line[0] != "#")
     assert fields["module"] == build.FMUS[name].module
     assert Path(fields["libpython"]).exists()
