@@ -407,14 +407,16 @@ def make_parser() -> argparse.ArgumentParser:
                 figures=True, overwrite=True)
     p.set_defaults(func=cmd_identify)
 
-    p = command("tune", "search MRSMC gains under force and stroke limits",
+    p = command("tune", "search MRSMC (or LQG) gains under force and stroke limits",
                 "Search the MRSMC gains in-process with the true states over the first "
                 "--tune-duration seconds, then confirm the best through the FMUs with the UKF "
-                "over the whole --duration (none, tmd, amd, amd-oracle).")
+                "over the whole --duration (none, tmd, amd, amd-oracle). With --controller lqg "
+                "the LQG's weights are searched on the training records instead.")
     _add_record_options(p)
     p.add_argument("--tune-duration", type=float, default=None, metavar="S",
                    help="seconds of each training record a search run covers (default: the "
-                        "whole --duration); --duration is also the length of the confirmation run")
+                        "whole --duration for the MRSMC, 30 s for --controller lqg); --duration "
+                        "is also the length of the confirmation run")
     p.add_argument("--training-records", default=None, metavar="R1,R2",
                    help="comma list of records to optimise on (default: --record)")
     p.add_argument("--min-damping", type=float, default=0.05, metavar="ZETA",
