@@ -74,6 +74,14 @@ REASON_NAMES = {REASON_ESTIMATOR: "estimator health alarm",
 #: fault-free runs over five records at 490 Gal (docs/safety.md)
 PAPER_AMD_ALARMS = {"force_alarm": 8.0e6, "stroke_alarm": 3.0, "surface_alarm": 2.0}
 
+#: the LQG FMU's alarm thresholds: its command before the clip is a linear function of the
+#: estimated state and legitimately passes the paper's 8 MN in a strong pulse (at 1 MN /
+#: 0.7 m and 490 Gal the shipped design commands up to 18.6 MN on ELC180 and 17.3 MN on
+#: Cape Mendocino Rio Dell; with 8 MN the earlier design switched to the TMD at 5.5 s on
+#: ELC180); 40 MN is 2.2 times the largest fault-free command measured (docs/safety.md);
+#: a runaway filter's command grows without bound and still reaches it
+LQG_ALARMS = {"force_alarm": 40.0e6, "stroke_alarm": 3.0}
+
 #: the safe mode's release (controller FMU parameters), measured in docs/safety.md: a
 #: braked release over 1 s for the paper's default MRSMC gains, whose damper strokes about
 #: five times as far as the TMD's (released mid-earthquake it must shed that energy), and a

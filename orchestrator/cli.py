@@ -415,8 +415,9 @@ def make_parser() -> argparse.ArgumentParser:
     _add_record_options(p)
     p.add_argument("--tune-duration", type=float, default=None, metavar="S",
                    help="seconds of each training record a search run covers (default: the "
-                        "whole --duration for the MRSMC, 30 s for --controller lqg); --duration "
-                        "is also the length of the confirmation run")
+                        "whole --duration for the MRSMC; for --controller lqg each whole training "
+                        "record and 30 s of free vibration); --duration is also the length of "
+                        "the confirmation run")
     p.add_argument("--training-records", default=None, metavar="R1,R2",
                    help="comma list of records to optimise on (default: --record)")
     p.add_argument("--min-damping", type=float, default=0.05, metavar="ZETA",

@@ -43,6 +43,14 @@ def _rms(x: np.ndarray, axis=0) -> np.ndarray:
     return np.sqrt(np.mean(np.asarray(x, dtype=float) ** 2, axis=axis))
 
 
+def drift_criteria(drift: np.ndarray) -> tuple[float, float]:
+    """The absolute metrics of J1 and J4 from the interstory drifts ``drift`` (n, 3), m:
+    the largest peak drift over time and stories, and the largest RMS drift over the
+    stories (Ohtori et al. 2004, eqs. J1 and J4 with equal story heights)."""
+    drift = np.asarray(drift, dtype=float)
+    return float(np.max(np.abs(drift))), float(np.max(_rms(drift)))
+
+
 def response_metrics(drift: np.ndarray, abs_acc: np.ndarray, base_shear: np.ndarray,
                      hysteretic_state: np.ndarray, roof_displacement: np.ndarray,
                      roof_velocity: np.ndarray, Dy, k, alpha, stroke: np.ndarray | None = None,
@@ -66,11 +74,12 @@ def response_metrics(drift: np.ndarray, abs_acc: np.ndarray, base_shear: np.ndar
     z = np.asarray(hysteretic_state, dtype=float)
     peak_story = np.max(np.abs(drift), axis=0)
     dz = 0.5 * (z[1:] + z[:-1]) * np.diff(drift, axis=0)
+    peak_drift, rms_drift = drift_criteria(drift)
     m = {
-        "peak_drift_m": float(np.max(peak_story)),
+        "peak_drift_m": peak_drift,
         "peak_abs_acc_m_s2": float(np.max(np.abs(abs_acc))),
         "peak_base_shear_N": float(np.max(np.abs(base_shear))),
-        "rms_drift_m": float(np.max(_rms(drift))),
+        "rms_drift_m": rms_drift,
         "rms_abs_acc_m_s2": float(np.max(_rms(abs_acc))),
         "rms_base_shear_N": float(_rms(base_shear)),
         "peak_ductility": float(np.max(peak_story / Dy)),

@@ -39,10 +39,12 @@ def count_saturation(slave, bits) -> None:
         slave.saturated_steps += 1
 
 
-def declare_safety_ports(slave, core, surface: bool, stroke_source: str, release: dict) -> None:
+def declare_safety_ports(slave, core, surface: bool, stroke_source: str, release: dict,
+                         alarms: dict | None = None) -> None:
     """The safe mode's ports; ``surface``: the law has a sliding surface (its alarm);
     ``stroke_source``: where the x_4 the stroke alarm watches comes from; ``release``: the
-    default ``ramp_time`` and ``safe_damping_ratio`` (the core's SAFE_MODE_* tables)."""
+    default ``ramp_time`` and ``safe_damping_ratio`` (the core's SAFE_MODE_* tables);
+    ``alarms``: the default thresholds (the core's PAPER_AMD_ALARMS unless given)."""
     slave.port("health_alarm", _INPUT, unit="1", start=0.0,
                description="the estimator's health_alarm: above 0.5 the controller goes to "
                            "its safe mode")
@@ -52,7 +54,7 @@ def declare_safety_ports(slave, core, surface: bool, stroke_source: str, release
                description="the actuator's load cell: the force applied over the last step "
                            "(the plant's actuator_force), checked against the command")
     sv = core.SupervisorSettings()
-    alarms = core.supervisor.PAPER_AMD_ALARMS
+    alarms = core.supervisor.PAPER_AMD_ALARMS if alarms is None else alarms
     rows = [("ramp_time", "s", release["ramp_time"],
              "in the safe mode U = f (U_switch - c_s dx_4/dt), f falling linearly from 1 to 0 "
              "over this time; then U = 0 (the passive TMD)"),

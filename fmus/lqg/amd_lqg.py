@@ -108,7 +108,8 @@ class AmdLqg(Fmi2Slave):
             self.port(name, INPUT, unit="m/s2", start=0.0,
                       description=f"measured absolute acceleration of {what} (from the plant's {name})")
         declare_safety_ports(self, core, surface=False, stroke_source="the filter's estimated ",
-                             release=core.supervisor.SAFE_MODE_RELEASE)
+                             release=core.supervisor.SAFE_MODE_RELEASE,
+                             alarms=core.supervisor.LQG_ALARMS)
         self._out = np.zeros(6)
         for j, (name, unit, text) in enumerate((
                 ("U", "N", "actuator force U on the damper mass (reaction on floor 3)"),
