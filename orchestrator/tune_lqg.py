@@ -143,13 +143,6 @@ def force_alarm_run(commands: np.ndarray, step: float) -> tuple[int, int]:
     return longest, need
 
 
-def force_alarm_held(commands: np.ndarray, step: float) -> bool:
-    """Whether |command| stays beyond the LQG FMU's default ``force_alarm`` for its
-    ``hold_time``: through the FMU such a design goes to its safe mode (the passive TMD)."""
-    longest, need = force_alarm_run(commands, step)
-    return longest >= need
-
-
 def evaluate(weights: LQGWeights, records: dict[str, np.ndarray], step: float,
              force_limit: float, stroke_limit: float, noise_rms: float,
              tmd: dict[str, tuple[float, float]]) -> dict:

@@ -94,7 +94,7 @@ def test_the_search_sees_the_fmus_force_alarm_as_the_supervisor_does(held):
     at 5.565 s); the search refuses it. Its check against the core's SafetySupervisor
     with the FMU's default alarm, fed the same commands step by step."""
     import numpy as np
-    from amd_cosim.tune_lqg import force_alarm_held
+    from amd_cosim.tune_lqg import force_alarm_run
     from amdcosim_physics import SafetySupervisor, SupervisorSettings
     from amdcosim_physics.supervisor import LQG_ALARMS
     h = 0.001
@@ -104,4 +104,5 @@ def test_the_search_sees_the_fmus_force_alarm_as_the_supervisor_does(held):
     sup = SafetySupervisor(SupervisorSettings(force_alarm=alarm))
     for k, u in enumerate(commands):
         sup.apply((k + 1) * h, h, 1e5, force=float(u))
-    assert force_alarm_held(commands, h) == (sup.mode != 0)
+    longest, need = force_alarm_run(commands, h)
+    assert longest == held and (longest >= need) == (sup.mode != 0)
