@@ -74,13 +74,17 @@ REASON_NAMES = {REASON_ESTIMATOR: "estimator health alarm",
 #: fault-free runs over five records at 490 Gal (docs/safety.md)
 PAPER_AMD_ALARMS = {"force_alarm": 8.0e6, "stroke_alarm": 3.0, "surface_alarm": 2.0}
 
-#: the LQG FMU's alarm thresholds: its command before the clip is a linear function of the
-#: estimated state and legitimately passes the paper's 8 MN in a strong pulse (at 1 MN /
-#: 0.7 m and 490 Gal the shipped design commands up to 18.6 MN on ELC180 and 17.3 MN on
-#: Cape Mendocino Rio Dell; with 8 MN the earlier design switched to the TMD at 5.5 s on
-#: ELC180); 40 MN is 2.2 times the largest fault-free command measured (docs/safety.md);
-#: a runaway filter's command grows without bound and still reaches it
-LQG_ALARMS = {"force_alarm": 40.0e6, "stroke_alarm": 3.0}
+#: the LQG FMU's alarm thresholds: no force alarm (math.inf: off; a user may set one).
+#: Its command before the clip is -K times the filter's estimate, a linear function of
+#: the response, so any threshold in newtons is passed by a strong enough record: at 1 MN /
+#: 0.7 m and 490 Gal the shipped design commands 9.4 MN on S00E, 18.6 MN on ELC180 and up to
+#: 69.4 MN on FEMA P695 far-field records, and the 40 MN alarm it had switched it to the TMD
+#: on 4 of the 44 (docs/safety.md). A runaway it was to catch cannot happen: the filter is
+#: stable (estimator spectral radius < 1) and fed range-checked measurements, so its state
+#: and the command are bounded; the faults that corrupt them are the estimator's health
+#: alarm's, the load cell's and the input guard's (every LQG fault case is caught by one of
+#: those). The stroke alarm on the filter's x_4 stays.
+LQG_ALARMS = {"force_alarm": math.inf, "stroke_alarm": 3.0}
 
 #: the safe mode's release (controller FMU parameters), measured in docs/safety.md: a
 #: braked release over 1 s for the paper's default MRSMC gains, whose damper strokes about

@@ -132,10 +132,12 @@ class _CommandRecorder:
         return U
 
 
-def force_alarm_run(commands: np.ndarray, step: float) -> tuple[int, int]:
-    """(longest run of steps with |command| beyond the LQG FMU's default ``force_alarm``,
-    the steps its ``hold_time`` needs): the supervisor's force alarm (docs/safety.md)."""
-    beyond = np.abs(commands) > LQG_ALARMS["force_alarm"]
+def force_alarm_run(commands: np.ndarray, step: float,
+                    alarm: float = LQG_ALARMS["force_alarm"]) -> tuple[int, int]:
+    """(longest run of steps with |command| beyond ``alarm``, the steps the supervisor's
+    ``hold_time`` needs): the FMU's force alarm (docs/safety.md). The default ``alarm`` is
+    the LQG FMU's default, ``LQG_ALARMS``: off (inf) since the fourth pass, the run then 0."""
+    beyond = np.abs(commands) > alarm
     need = max(1, int(math.ceil(SupervisorSettings().hold_time / step - 1e-9)))
     padded = np.concatenate([[0], beyond.astype(np.int8), [0]])
     edges = np.flatnonzero(np.diff(padded))

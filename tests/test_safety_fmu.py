@@ -166,3 +166,22 @@ def test_no_false_switch_san_fernando_pulse_practical_gains(loop):
         assert not r["safe_mode"] and np.all(r["res"]["controller.safe_mode"] == 0), seed
         t, U = r["res"].time, r["res"]["controller.U"]
         assert np.max(np.abs(U[t > 3.0])) > 1e5, "the AMD still acts after the pulse"
+
+
+def test_lqg_no_false_switch_on_a_strong_far_field_record(loop):
+    """Landers 1992 Yermo (FEMA P695 far field RSN900, first component) at 490 Gal with the
+    issue's 1 MN / 0.7 m: the LQG's command before its clip passes 40 MN (a linear law on a
+    strong response), which the 40 MN force alarm the LQG had called a fault: it switched
+    to the TMD at 16.651 s (measured through the FMUs). Its default has no force alarm now
+    (supervisor.LQG_ALARMS); set one and it switches again."""
+    from amd_cosim.records import load_record
+    record = load_record("p695-ff:RSN900:a")
+    kw = dict(controller="lqg", record=record, duration=17.5, force_limit=1e6, stroke_limit=0.7)
+    r = loop(**kw)
+    assert r["health_alarm_at_s"] is None and not r["safe_mode"], r
+    assert np.all(r["res"]["controller.safe_mode"] == 0)
+    assert np.max(np.abs(r["res"]["controller.U_unlimited"])) > 40e6
+    assert np.max(np.abs(r["res"]["controller.U"])) == pytest.approx(1e6)
+    old = loop(sets={"controller": {"force_alarm": "4e7"}}, **kw)
+    assert old["safe_mode"] and old["safe_mode_reason"].startswith("commanded force beyond")
+    assert 16.0 < old["safe_mode_at_s"] < 17.0

@@ -88,21 +88,23 @@ def test_the_criterion_is_the_benchmarks_worst_story_drift_over_the_tmds():
 
 
 @pytest.mark.parametrize("held", [0, 48, 49, 50, 51, 80])
-def test_the_search_sees_the_fmus_force_alarm_as_the_supervisor_does(held):
-    """A design whose command stays beyond the LQG FMU's force_alarm for hold_time would go
-    to its safe mode through the FMUs (the tune's first confirmation of the third pass did,
-    at 5.565 s); the search refuses it. Its check against the core's SafetySupervisor
-    with the FMU's default alarm, fed the same commands step by step."""
+def test_the_search_sees_a_force_alarm_as_the_supervisor_does(held):
+    """A design whose command stays beyond a force_alarm for hold_time would go to its safe
+    mode through the FMUs (the tune's first confirmation of the third pass did, at 5.565 s,
+    with the 8 MN alarm the LQG had then); the search scores it as switched. Its check
+    against the core's SafetySupervisor, fed the same commands step by step, with the
+    paper's 8 MN alarm; and with the LQG FMU's default (off) no run at all."""
     import numpy as np
     from amd_cosim.tune_lqg import force_alarm_run
     from amdcosim_physics import SafetySupervisor, SupervisorSettings
-    from amdcosim_physics.supervisor import LQG_ALARMS
+    from amdcosim_physics.supervisor import LQG_ALARMS, PAPER_AMD_ALARMS
     h = 0.001
-    alarm = LQG_ALARMS["force_alarm"]
+    alarm = PAPER_AMD_ALARMS["force_alarm"]
     commands = np.concatenate([np.full(30, 0.5 * alarm), np.full(held, -1.2 * alarm),
                                np.full(30, 0.9 * alarm)])
     sup = SafetySupervisor(SupervisorSettings(force_alarm=alarm))
     for k, u in enumerate(commands):
         sup.apply((k + 1) * h, h, 1e5, force=float(u))
-    longest, need = force_alarm_run(commands, h)
+    longest, need = force_alarm_run(commands, h, alarm)
     assert longest == held and (longest >= need) == (sup.mode != 0)
+    assert LQG_ALARMS["force_alarm"] == np.inf and force_alarm_run(commands * 1e6, h)[0] == 0

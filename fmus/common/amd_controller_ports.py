@@ -62,12 +62,12 @@ def declare_safety_ports(slave, core, surface: bool, stroke_source: str, release
              "c_s = 2 safe_damping_ratio sqrt(k_a m_a): the brake on the damper during the ramp"),
             ("hold_time", "s", sv.hold_time, "time a force, stroke, surface or load-cell alarm "
                                              "must persist before the safe mode"),
-            ("force_alarm", "N", alarms["force_alarm"], "|U| (before limits) beyond this "
-                                                        "for hold_time: safe mode (0: off)"),
-            ("stroke_alarm", "m", alarms["stroke_alarm"], f"|{stroke_source}x_4| beyond this "
-                                                          "for hold_time: safe mode (0: off)")]
+            ("force_alarm", "N", _port_value(alarms["force_alarm"]),
+             "|U| (before limits) beyond this for hold_time: safe mode (0: off)"),
+            ("stroke_alarm", "m", _port_value(alarms["stroke_alarm"]),
+             f"|{stroke_source}x_4| beyond this for hold_time: safe mode (0: off)")]
     if surface:
-        rows.append(("surface_alarm", "m/s", alarms["surface_alarm"],
+        rows.append(("surface_alarm", "m/s", _port_value(alarms["surface_alarm"]),
                      "|S| beyond this for hold_time: safe mode (a growing sliding surface; "
                      "0: off)"))
     rows += [("actuator_delay", "s", 0.0, "the actuator's pure delay assumed by the load-cell "
@@ -119,6 +119,11 @@ def refuse_design(slave, what: str, exc: Exception) -> ValueError:
                         if v.causality == Fmi2Causality.parameter and v.getter() != v.start)
     return ValueError(f"{what} has no finite solution for {changed or 'the start values'} "
                       f"({type(exc).__name__}: {exc})")
+
+
+def _port_value(threshold: float) -> float:
+    """A threshold of the core (inf: off) as its parameter's start value (0: off)."""
+    return 0.0 if math.isinf(threshold) else float(threshold)
 
 
 def _limit(value) -> float:
