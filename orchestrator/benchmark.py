@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import math
 import os
 import subprocess
@@ -39,6 +40,8 @@ from .criteria import CRITERIA, normalised, response_metrics, table3_ratios
 from .records import GroundMotion, RecordError, load_record, record_ids
 from .spectrum import SCALES, first_period, sa_t1, scaled_pga
 
+#: the controller's safe mode per case (scenario.safety_metrics), columns of the table
+SAFETY_COLUMNS = ("safe_mode", "safe_mode_at_s", "safe_mode_reason", "health_alarm_at_s")
 #: plant outputs the criteria need beyond what every run records
 CRITERIA_RECORD = {"plant": ([f"interstory_drift_{i}" for i in (1, 2, 3)]
                              + [f"abs_acceleration_{i}" for i in (1, 2, 3)]
@@ -228,7 +231,7 @@ def run_case(case: Case, motion: GroundMotion, pga: float, settings: Settings, f
              fmu_sha: dict[str, str]) -> dict:
     """One case on a worker: the co-simulation and its absolute metrics (raises on failure)."""
     from .master import MasterError
-    from .scenario import Scenario, gain_diagnosis, run_strategy
+    from .scenario import Scenario, gain_diagnosis, run_strategy, safety_metrics
     t0 = time.perf_counter()
     fmus = _worker_fmus(fmu_dir, fmu_sha)
     scenario = Scenario(record=motion, pga=pga, duration=settings.duration, step=settings.step,
@@ -267,6 +270,10 @@ def run_case(case: Case, motion: GroundMotion, pga: float, settings: Settings, f
         stroke=col("damper_stroke") if has_damper else None,
         stroke_velocity=col("damper_velocity") if force is not None else None, force=force)
     out.update(m)
+    # whether the controller stayed active: a case whose controller went to its safe mode
+    # (the passive TMD from then on) is a result of the safety layer, not of the law
+    safety = safety_metrics(res.extra.get("final", {}))
+    out.update({k: safety[k] for k in SAFETY_COLUMNS if k in safety})
     out["weight_N"] = float(sum(p[f"m_{i}"] for i in (1, 2, 3)) * G)
     out["cosim_wall_s"] = float(res.wall_s)
     out["case_wall_s"] = time.perf_counter() - t0
@@ -334,8 +341,11 @@ def open_client(workers: int | None, scheduler: str | None):
         except (OSError, TimeoutError) as exc:
             raise BenchmarkError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
     n = workers or os.cpu_count() or 1
+    # the workers' own log below CRITICAL is silenced: as the cluster closes after the last
+    # case, a worker's heartbeat may find the scheduler gone and log an ERROR with a
+    # traceback (seen on one sweep of three); a case's errors come back through its future
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=40)
+                           dashboard_address=None, silence_logs=logging.CRITICAL)
     return Client(cluster), cluster
 
 
@@ -523,6 +533,21 @@ def write_outputs(out: Path, table, settings: Settings, figures: bool = True) ->
         beats = "-" if item["beats_tmd"] is None else f"{item['beats_tmd']}/{item.get('compared', 0)}"
         lines.append(f"| {item['strategy']} | {item['criterion']} | {item['median']:.4g} | "
                      f"{item['max']:.4g} | {beats} | {CRITERIA[item['criterion']][2]} |")
+    switched = (table[table["safe_mode"].fillna(False).astype(bool)] if "safe_mode" in table
+                else table.iloc[:0])
+    lines += ["", "## Safe mode", ""]
+    if len(switched):
+        lines += [f"{len(switched)} of {int(table['safe_mode'].notna().sum())} controlled cases "
+                  "went to the safe mode (the passive TMD from then on): their criteria are the "
+                  "safety layer's, not the control law's.", "",
+                  "| record | intensity | strategy | at (s) | reason |", "| --- | --- | --- | --- | --- |"]
+        for _, r in switched.iterrows():
+            lines.append(f"| {r['record']} | {r['intensity']:g} | {r['strategy']} | "
+                         f"{r['safe_mode_at_s']:.3f} | {r['safe_mode_reason']} |")
+    else:
+        lines.append(f"No controlled case went to the safe mode "
+                     f"({int(table['safe_mode'].notna().sum()) if 'safe_mode' in table else 0} "
+                     "cases with a controller).")
     if len(failed):
         lines += ["", "## Failed cases", "", "| record | intensity | strategy | error |",
                   "| --- | --- | --- | --- |"]

@@ -201,9 +201,27 @@ def test_a_controller_plug_in_runs_in_the_sweep(fmu_dir):
                        plant_summary(fmus["plant"], {})["parameters"], progress=False,
                        wiring=resolve("lqg", fmus))
     m = strategy_metrics(res, "amd", sc.step)
+    assert row["safe_mode"] is False and row["safe_mode_reason"] is None
     assert row["peak_force_N"] == m["peak_force_N"] > 0
     assert row["peak_drift_m"] == max(m["peak_drift_m"])
     p = subprocess.run([EXE, "benchmark", "--records", "elcentro", "--controller", "nope",
                         "--fmus", str(fmu_dir), "--out", "unused", "--quiet"],
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 2 and "--controller" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
+def test_a_case_in_safe_mode_is_marked_in_the_table_and_the_report(tmp_path, fmu_dir):
+    """A case whose controller went to its safe mode is from then on the passive TMD: the row
+    says when and why, and benchmark.md lists it (here the LQG told a 1 kN force alarm,
+    which its command passes at once: the switch comes after hold_time, at 0.056 s)."""
+    settings = Settings(duration=1.0, controller="lqg", sets={"controller": {"force_alarm": "1000"}})
+    run_benchmark(["p695-ff:RSN953:a"], [1.0], ["none", "tmd", "amd"], settings, tmp_path / "b",
+                  fmu_dir, workers=1, progress=False, figures=False)
+    table = pd.read_csv(tmp_path / "b" / "results.csv").set_index("strategy")
+    assert bool(table.loc["amd", "safe_mode"]) is True
+    assert table.loc["amd", "safe_mode_reason"] == "commanded force beyond force_alarm for hold_time"
+    assert table.loc["amd", "safe_mode_at_s"] == pytest.approx(0.056, abs=0.0015)
+    assert table.loc[["none", "tmd"], "safe_mode"].isna().all()
+    md = (tmp_path / "b" / "benchmark.md").read_text()
+    assert "1 of 1 controlled cases went to the safe mode" in md
+    assert "| p695-ff:RSN953:a | 1 | amd | 0.056 | commanded force beyond" in md
