@@ -41,7 +41,8 @@ from .records import GroundMotion, RecordError, load_record, record_ids
 from .spectrum import SCALES, first_period, sa_t1, scaled_pga
 
 #: the controller's safe mode per case (scenario.safety_metrics), columns of the table
-SAFETY_COLUMNS = ("safe_mode", "safe_mode_at_s", "safe_mode_reason", "health_alarm_at_s")
+SAFETY_COLUMNS = ("safe_mode", "safe_mode_at_s", "safe_mode_reason", "health_alarm_at_s",
+                  "health_alarm_reason")
 #: plant outputs the criteria need beyond what every run records
 CRITERIA_RECORD = {"plant": ([f"interstory_drift_{i}" for i in (1, 2, 3)]
                              + [f"abs_acceleration_{i}" for i in (1, 2, 3)]
@@ -542,8 +543,11 @@ def write_outputs(out: Path, table, settings: Settings, figures: bool = True) ->
                   "safety layer's, not the control law's.", "",
                   "| record | intensity | strategy | at (s) | reason |", "| --- | --- | --- | --- | --- |"]
         for _, r in switched.iterrows():
+            why = r["safe_mode_reason"]
+            if isinstance(r.get("health_alarm_reason"), str):
+                why += f" ({r['health_alarm_reason']})"
             lines.append(f"| {r['record']} | {r['intensity']:g} | {r['strategy']} | "
-                         f"{r['safe_mode_at_s']:.3f} | {r['safe_mode_reason']} |")
+                         f"{r['safe_mode_at_s']:.3f} | {why} |")
     else:
         lines.append(f"No controlled case went to the safe mode "
                      f"({int(table['safe_mode'].notna().sum()) if 'safe_mode' in table else 0} "

@@ -230,8 +230,9 @@ def strategy_metrics(res: Results, strategy: str, step: float, weight_N: float |
 
 
 def safety_metrics(final: dict) -> dict:
-    """safe_mode, safe_mode_at_s, safe_mode_reason, the faults that acted, the health alarm."""
-    from amdcosim_physics import faults, supervisor
+    """safe_mode, safe_mode_at_s, safe_mode_reason, the faults that acted, the health alarm
+    (its time and the estimator's tests that failed then)."""
+    from amdcosim_physics import faults, health, supervisor
     out = {}
     if "controller.safe_mode" in final:
         at = float(final["controller.safe_mode_at"])
@@ -242,6 +243,9 @@ def safety_metrics(final: dict) -> dict:
     if "estimator.health_alarm_at" in final:
         at = float(final["estimator.health_alarm_at"])
         out["health_alarm_at_s"] = round(at, 9) if at >= 0 else None
+        if "estimator.health_alarm_reason" in final:       # which of its tests failed first
+            bits = int(final["estimator.health_alarm_reason"])
+            out["health_alarm_reason"] = health.describe_alarm(bits) if at >= 0 else None
     if "plant.faults_acted" in final:
         out["faults_acted"] = faults.describe_flags(int(final["plant.faults_acted"]))
     return out

@@ -40,7 +40,7 @@ ESTIMATOR_RECORD = ([f"est_{n}" for n in STATE_NAMES] + [f"est_{p}" for p in PAR
 CONTROLLER_RECORD = ["U", "sliding_surface", "tracking_error", "reference_displacement_3",
                      "reference_stroke", "U_unlimited", "safe_mode"]
 #: counters read once at the end of a closed-loop run
-ESTIMATOR_FINAL = ["health_steps", "health_seen", "health_alarm_at"]
+ESTIMATOR_FINAL = ["health_steps", "health_seen", "health_alarm_at", "health_alarm_reason"]
 CONTROLLER_FINAL = ["saturated_steps", "safe_mode", "safe_mode_at", "safe_mode_reason"]
 #: the master's reset of the controller's safe mode: left at 0 (never reset) in a run
 SAFETY_LEFT_AT_START = ("controller.safe_mode_reset",)

@@ -222,6 +222,7 @@ def test_a_case_in_safe_mode_is_marked_in_the_table_and_the_report(tmp_path, fmu
     assert table.loc["amd", "safe_mode_reason"] == "commanded force beyond force_alarm for hold_time"
     assert table.loc["amd", "safe_mode_at_s"] == pytest.approx(0.056, abs=0.0015)
     assert table.loc[["none", "tmd"], "safe_mode"].isna().all()
+    assert pd.isna(table.loc["amd", "health_alarm_reason"])       # not the estimator's alarm
     md = (tmp_path / "b" / "benchmark.md").read_text()
     assert "1 of 1 controlled cases went to the safe mode" in md
     assert "| p695-ff:RSN953:a | 1 | amd | 0.056 | commanded force beyond" in md

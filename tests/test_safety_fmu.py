@@ -67,10 +67,16 @@ def test_fault_detected_safe_mode_and_no_worse_than_tmd(loop, spec, start, path)
     assert r["safe_mode"], f"{spec}: no safe mode"
     assert start <= r["safe_mode_at_s"] < start + 0.5, r
     assert path in r["safe_mode_reason"], r["safe_mode_reason"]
+    if path == "estimator":      # which of its tests failed first, latched by the estimator
+        from amdcosim_physics.health import ALARM_NAMES
+        assert abs(r["health_alarm_at_s"] - r["safe_mode_at_s"]) <= 0.0011, r
+        named = r["health_alarm_reason"].split("; ")
+        assert named and set(named) <= set(ALARM_NAMES.values()), r["health_alarm_reason"]
     assert r["peak_force"] <= FORCE_LIMIT * (1 + 1e-12)
     ratio = r["peak_drift"] / loop.tmd
     print(f"{spec}: drift/TMD {np.round(ratio, 3)}, switch at {r['safe_mode_at_s']} s "
-          f"({r['safe_mode_reason']}), alarm at {r.get('health_alarm_at_s')} s, "
+          f"({r['safe_mode_reason']}), alarm at {r.get('health_alarm_at_s')} s "
+          f"({r.get('health_alarm_reason')}), "
           f"peak force {r['peak_force'] / 1e6:.3f} MN")
     assert np.all(ratio <= 1.05), f"{spec}: drift / TMD = {ratio}"
     mode = r["res"]["controller.safe_mode"]
@@ -178,7 +184,8 @@ def test_lqg_no_false_switch_on_a_strong_far_field_record(loop):
     record = load_record("p695-ff:RSN900:a")
     kw = dict(controller="lqg", record=record, duration=17.5, force_limit=1e6, stroke_limit=0.7)
     r = loop(**kw)
-    assert r["health_alarm_at_s"] is None and not r["safe_mode"], r
+    assert r["health_alarm_at_s"] is None and r["health_alarm_reason"] is None
+    assert not r["safe_mode"], r
     assert np.all(r["res"]["controller.safe_mode"] == 0)
     assert np.max(np.abs(r["res"]["controller.U_unlimited"])) > 40e6
     assert np.max(np.abs(r["res"]["controller.U"])) == pytest.approx(1e6)

@@ -80,7 +80,7 @@ class AmdEstimator(Fmi2Slave):
                       "valid values)")
     state_attributes = ("_ukf", "_first", "_previous_inputs", "_out", "_acc", "health",
                         "health_steps", "health_seen", "_monitor", "_alarm", "health_reason",
-                        "_alarm_at", "_refused_logged", "_failed_outputs")
+                        "health_alarm_reason", "_alarm_at", "_refused_logged", "_failed_outputs")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -166,6 +166,10 @@ class AmdEstimator(Fmi2Slave):
                   description="bits of the failed health tests: 1 windowed NIS, 2 covariance, "
                               "4 non-finite estimate, 8 estimate out of physical bounds, "
                               "16 measurements refused too long")
+        self.health_alarm_reason = 0
+        self.port("health_alarm_reason", OUTPUT, int, start=0, depends_on=(),
+                  description="health_reason at health_alarm_at, the first health alarm, "
+                              "latched (0: no alarm so far)")
         self._monitor = None
         self._alarm_at = -1.0
         self._refused_logged = False
@@ -181,7 +185,7 @@ class AmdEstimator(Fmi2Slave):
         check_parameters(self)
         model = model_from_parameters(self, core, per_story_boucwen=False)
         self._alarm[:] = (0.0, 0.0, -1.0)
-        self.health_reason = 0
+        self.health_reason = self.health_alarm_reason = 0
         self._refused_logged = False
         self._failed_outputs = None
         kw = {name: (int(getattr(self, name)) if kind is int else float(getattr(self, name)))
@@ -316,6 +320,7 @@ class AmdEstimator(Fmi2Slave):
         t_end = current_time + step_size
         if bits and self._alarm_at < 0:
             self._alarm_at = t_end
+            self.health_alarm_reason = bits
             self.log(f"{self.instance_name}: t={t_end:.6g} s: health alarm: "
                      f"{core.health.describe_alarm(bits)} (NIS statistic "
                      f"{monitor.statistic:.3g})", Fmi2Status.warning)
