@@ -534,11 +534,12 @@ def write_outputs(out: Path, table, settings: Settings, figures: bool = True) ->
         beats = "-" if item["beats_tmd"] is None else f"{item['beats_tmd']}/{item.get('compared', 0)}"
         lines.append(f"| {item['strategy']} | {item['criterion']} | {item['median']:.4g} | "
                      f"{item['max']:.4g} | {beats} | {CRITERIA[item['criterion']][2]} |")
-    switched = (table[table["safe_mode"].fillna(False).astype(bool)] if "safe_mode" in table
-                else table.iloc[:0])
+    has = "safe_mode" in table
+    switched = table[table["safe_mode"].fillna(False).astype(bool)] if has else table.iloc[:0]
+    controlled = int(table["safe_mode"].notna().sum()) if has else 0
     lines += ["", "## Safe mode", ""]
     if len(switched):
-        lines += [f"{len(switched)} of {int(table['safe_mode'].notna().sum())} controlled cases "
+        lines += [f"{len(switched)} of {controlled} controlled cases "
                   "went to the safe mode (the passive TMD from then on): their criteria are the "
                   "safety layer's, not the control law's.", "",
                   "| record | intensity | strategy | at (s) | reason |", "| --- | --- | --- | --- | --- |"]
@@ -549,9 +550,8 @@ def write_outputs(out: Path, table, settings: Settings, figures: bool = True) ->
             lines.append(f"| {r['record']} | {r['intensity']:g} | {r['strategy']} | "
                          f"{r['safe_mode_at_s']:.3f} | {why} |")
     else:
-        lines.append(f"No controlled case went to the safe mode "
-                     f"({int(table['safe_mode'].notna().sum()) if 'safe_mode' in table else 0} "
-                     "cases with a controller).")
+        lines.append(f"No controlled case went to the safe mode ({controlled} cases with a "
+                     "controller).")
     if len(failed):
         lines += ["", "## Failed cases", "", "| record | intensity | strategy | error |",
                   "| --- | --- | --- | --- |"]

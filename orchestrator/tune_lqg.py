@@ -152,9 +152,13 @@ def evaluate(weights: LQGWeights, records: dict[str, np.ndarray], step: float,
     record the TMD run's J1 and J4 drifts (:func:`criteria.drift_criteria`)."""
     model = plant_model("amd", stroke_limit)
     ratios, stroke, force, alarms = [], 0.0, 0.0, []
+    # the commands are recorded only when the FMU's default has a force alarm to check
+    watch = math.isfinite(LQG_ALARMS["force_alarm"])
     for name, a_g in records.items():
         n = len(a_g) - 1
-        ctrl = _CommandRecorder(LQGController(model, weights, step, force_limit, stroke_limit), n)
+        ctrl = LQGController(model, weights, step, force_limit, stroke_limit)
+        if watch:
+            ctrl = _CommandRecorder(ctrl, n)
         out = measured_loop_inprocess(model, ctrl, a_g, step, n, noise_rms=noise_rms,
                                       stop_drift=1.0)
         if out["steps"] < n:
@@ -163,7 +167,7 @@ def evaluate(weights: LQGWeights, records: dict[str, np.ndarray], step: float,
         peak, rms = drift_criteria(r[:, RESPONSE["interstory_drift"]])
         peak_tmd, rms_tmd = tmd[name]
         ratios.append(0.5 * (peak / peak_tmd + rms / rms_tmd))
-        held, need = force_alarm_run(ctrl.commands, step)
+        held, need = force_alarm_run(ctrl.commands, step) if watch else (0, 1)
         if held >= need:               # the FMU would switch to its safe mode on this record
             ratios[-1] = max(1.0, ratios[-1]) + held / need
             alarms.append(name)
