@@ -345,3 +345,35 @@ def test_the_braking_guard_holds_the_stroke_limit_the_plain_guard_passes(elcentr
         assert np.max(np.abs(out["U"])) <= 1e6
     assert strokes[0.0] > 0.40, strokes
     assert strokes[0.7] <= 0.35, strokes
+
+
+def test_no_steady_force_on_the_damper_mass_moves_a_residual_drift():
+    """docs/controllers.md (the aim on S00E): a residual (plastic) drift cannot be taken out
+    by the AMD. Set the frame at rest on a plastic set (F_i = 0 with y_i != 0: z_i = -alpha_i
+    y_i / ((1 - alpha_i) Dy_i), eq. 6a) and ramp a steady U up over 10 s: the damper mass
+    settles at x_4 = U / k_a (eq. 5 at rest), and the drifts come back to the set, since at
+    rest floor 3 receives k_a x_4 - U = 0 (eq. 7). Independent of the LQG: the core only."""
+    model = PlantModel.build(configuration="amd")
+    s = model.structure
+    y_set = np.array([1.6e-3, 1.35e-3, 1.4e-3])        # the shipped LQG's set on S00E, m
+    sim = PlantSimulator(model)
+    sim.x[:3] = np.cumsum(y_set)
+    sim.x[8:11] = -s.alpha * y_set / ((1.0 - s.alpha) * s.Dy)
+    sim._update_response()
+    assert np.allclose(sim.response[RESPONSE["story_force"]], 0.0, atol=1e-6)
+    h, U_max = 1e-3, 2e5
+    for k in range(60_000):                           # 10 s ramp, 50 s hold
+        sim.step(0.0, U_max * min(1.0, k * h / 10.0), h)
+    r = sim.response
+    assert r[RESPONSE["displacement"]][3] == pytest.approx(U_max / model.damper.k_a, rel=1e-4)
+    drift = r[RESPONSE["interstory_drift"]]
+    assert np.allclose(drift, y_set, rtol=0, atol=1e-7)  # the set stays (measured: 3 nm)
+    # the check can fail: a steady inertial load (a_g ramped to 0.3 m/s2, about 0.3 MN of
+    # base shear) does move the drifts away from the set, by millimetres
+    sim2 = PlantSimulator(model)
+    sim2.x[:] = 0.0
+    sim2.x[:3] = np.cumsum(y_set)
+    sim2.x[8:11] = -s.alpha * y_set / ((1.0 - s.alpha) * s.Dy)
+    for k in range(60_000):
+        sim2.step(0.3 * min(1.0, k * h / 10.0), 0.0, h)
+    assert np.max(np.abs(sim2.response[RESPONSE["interstory_drift"]] - y_set)) > 1e-3
