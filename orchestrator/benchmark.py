@@ -507,6 +507,20 @@ def summarise(table) -> list[dict]:
     return out
 
 
+def _controller_line(settings: Settings) -> str:
+    """Which controller ran, with its limits; a third-party FMU with its file's sha256."""
+    import hashlib
+    from .controllers import CONTROLLERS
+    limits = ", ".join(f"{name} {v:g} {unit}" for name, v, unit in (
+        ("force limit", settings.force_limit, "N"), ("stroke limit", settings.stroke_limit, "m"))
+        if v) or "no force or stroke limit"
+    if settings.controller in CONTROLLERS:
+        return f"`{settings.controller}` ({CONTROLLERS[settings.controller].description}), {limits}"
+    path = Path(settings.controller)
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    return f"`{path.name}` (third-party FMU, sha256 {digest}), {limits}"
+
+
 def write_outputs(out: Path, table, settings: Settings, figures: bool = True) -> dict:
     out = Path(out)
     table.to_csv(out / "results.csv", index=False)
@@ -524,6 +538,7 @@ def write_outputs(out: Path, table, settings: Settings, figures: bool = True) ->
              f"(scaled by {settings.scale}), strategies {', '.join(dict.fromkeys(table['strategy']))}",
              f"- {settings.duration:g} s at {1 / settings.step:g} Hz, gains `{settings.gains}`, "
              f"observer `{settings.observer}`, sensor noise {settings.noise_rms:g} m/s2",
+             f"- controller of the amd strategy: {_controller_line(settings)}",
              f"- {len(table)} cases, {len(failed)} failed; code {table['code_version'].iloc[0]}",
              "- criteria J1-J14: docs/benchmark.md (J1-J10, J12-J14 over the uncontrolled run "
              "of the same record and intensity; J11 over the weight)", "",

@@ -160,46 +160,12 @@ def cmd_identify(args) -> int:
 
 
 def cmd_tune(args) -> int:
+    """``tune``: the search of the chosen controller's registry entry (``ControllerSpec.tune``)."""
     ctx = _prepare(args)
-    if args.controller == "lqg":
-        from .tune_lqg import cmd_tune_lqg
-        return cmd_tune_lqg(args, _scenario(args, ctx))
-    from .records import load_record
-    from .tune import tune
-    scenario = _scenario(args, ctx)
-    training = None
-    if args.training_records:
-        training = [load_record(r.strip()) for r in args.training_records.split(",") if r.strip()]
-    with result_folder(_target(args, Path("results") / f"{scenario.name}_tune"),
-                       args.overwrite) as (tmp, out):
-        report = tune(scenario, args.force_limit, args.stroke_limit, args.tune_duration,
-                      args.max_evaluations, tmp, confirm=not args.no_confirm,
-                      fmu_dir=Path(args.fmus), progress=not args.quiet, training=training,
-                      min_damping=args.min_damping)
-        confirmation = (json.loads((tmp / "confirm" / "metrics.json").read_text())
-                        if "confirmation" in report else None)
-    b = report["best"]
-    if b is not None:
-        g = b["gains"]
-        print(f"best gains ({report['evaluations']} runs, {report['search_wall_s']:.0f} s): "
-              + ", ".join(f"{k} = {g[k]:.4g}"
-                          for k in ("C_c", "a", "b", "w1", "w2", "T_w", "T_f", "q2"))
-              + f"; J = {b['J']:.4f} (true states, {report['tune_duration_s']:g} s of "
-              f"{', '.join(report['training_records'])}), zero-dynamics damping ratio >= "
-              f"{b['min_damping_ratio']:.3f}")
-    if confirmation is not None:
-        from .scenario import print_summary
-        print(f"confirmed through the FMUs with the UKF over the whole run ({out}/confirm/):")
-        print_summary(confirmation)
-    v = report["verdict"]
-    if not v["recommended"]:
-        print(f"NOT recommended (written to {out}/tune_refused.json, no tune.json):")
-        for r in v["reasons"]:
-            print(f"  - {r}")
-        return 1
-    print(f"written to {out}/tune.json (run with --gains {out}/tune.json)"
-          + ("" if v["confirmed"] else "; NOT confirmed through the FMUs (--no-confirm)"))
-    return 0
+    from importlib import import_module
+    from .controllers import CONTROLLERS
+    module, function = CONTROLLERS[args.controller].tune.split(":")
+    return getattr(import_module(f".{module}", __package__), function)(args, _scenario(args, ctx))
 
 
 def cmd_export_ssp(args) -> int:
@@ -424,8 +390,11 @@ def make_parser() -> argparse.ArgumentParser:
                    help="least damping ratio of every zero-dynamics mode")
     p.add_argument("--max-evaluations", type=int, default=80, metavar="N",
                    help="number of closed-loop runs the search may use")
-    p.add_argument("--controller", default="mrsmc", choices=["mrsmc", "lqg"],
-                   help="controller to tune: mrsmc or lqg (weights on training records)")
+    from .controllers import CONTROLLERS
+    tunable = [n for n, s in CONTROLLERS.items() if s.tune]
+    p.add_argument("--controller", default="mrsmc", choices=tunable,
+                   help="controller to tune: " + ", ".join(
+                       f"{n} ({CONTROLLERS[n].tune_summary})" for n in tunable))
     _add_controller_options(p, 1.0e6, 0.7)
     p.add_argument("--no-confirm", action="store_true",
                    help="skip the confirmation through the FMUs")

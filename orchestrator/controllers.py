@@ -8,7 +8,12 @@ inputs taken by name from what the system offers (docs/controllers.md):
   ``actuator_force`` (N, the force applied over the last step);
 * ``a_g`` (m/s2), the ground acceleration;
 * the estimator's outputs ``est_*`` (their units as the estimator declares
-  them) and its integer ``health`` flag.
+  them) and its health alarm ``health_alarm`` (Real, 0 or 1).
+
+Only Real signals are offered: the master moves Reals between the FMUs
+(``fmi_host.FmuInstance.bind``). An input named after one of the system's
+non-Real outputs (the estimator's Integer ``health`` bits) is refused by
+name, with the Real signal to take instead.
 
 :func:`resolve` reads a controller FMU's model description and wires every
 input by name, or refuses, before anything runs, with one line that lists
@@ -35,7 +40,10 @@ from .fmi_host import SystemStructureError
 PLANT_OFFERS = ("measured_acceleration_1", "measured_acceleration_2", "measured_acceleration_3",
                 "measured_damper_acceleration", "actuator_force")
 ESTIMATOR_PREFIX = "est_"
-ESTIMATOR_HEALTH = "health"
+ESTIMATOR_HEALTH = "health_alarm"
+#: outputs of the system a controller might ask for that the master cannot connect (not Real)
+NOT_CONNECTABLE = {"health": "the estimator's health bits are an Integer output; take "
+                             "health_alarm (Real, 0 or 1)"}
 
 
 def _mrsmc_gains(g) -> dict:
@@ -63,7 +71,11 @@ class ControllerSpec:
     record: tuple[str, ...] = ("U",)            # recorded every step
     final: tuple[str, ...] = ()                 # read once at the end
     noise_parameter: str | None = None          # FMU parameter set to the scenario's noise_rms
+    step_parameter: str | None = None           # FMU parameter set to the scenario's step
     oracle: bool = False                        # the amd-oracle strategy applies
+    label: str = ""                             # its name in tables and figures
+    tune: str | None = None                     # "module:function" of its tune command
+    tune_summary: str = ""                      # what that search does, for --help
 
 
 #: the controllers that ship; adding one touches this table, its core, its FMU and its tests
@@ -74,13 +86,16 @@ CONTROLLERS = {
         "model-reference sliding-mode control fed by the UKF (the paper's, eqs. 12-17)",
         record=("U", "sliding_surface", "tracking_error", "reference_displacement_3",
                 "reference_stroke", "U_unlimited", "safe_mode"),
-        final=("saturated_steps", "safe_mode", "safe_mode_at", "safe_mode_reason"), oracle=True),
+        final=("saturated_steps", "safe_mode", "safe_mode_at", "safe_mode_reason"), oracle=True,
+        label="MRSMC", tune="tune:cmd_tune_mrsmc",
+        tune_summary="gains on --record or training records, true states"),
     "lqg": ControllerSpec(
         "lqg", "LQGController", "lqg", "lqg", "amd_lqg", {"default": _lqg_gains(LQGWeights())},
         "LQG (H2) acceleration feedback: LQR on the linearised frame, steady-state Kalman filter",
         record=("U", "U_unlimited", "estimated_damper_stroke", "safe_mode"),
         final=("saturated_steps", "refused_measurements", "safe_mode", "safe_mode_at",
-               "safe_mode_reason"), noise_parameter="noise_rms"),
+               "safe_mode_reason"), noise_parameter="noise_rms", step_parameter="design_step",
+        label="LQG", tune="tune_lqg:cmd_tune_lqg", tune_summary="weights on training records"),
 }
 DEFAULT_CONTROLLER = "mrsmc"
 
@@ -135,8 +150,8 @@ def offered(fmus: dict[str, Path]) -> dict[str, tuple[str, Port]]:
         out[name] = (f"plant.{name}", plant[name])
     out["a_g"] = ("ground_motion.a_g", Port("a_g", "output", "Real", "m/s2"))
     for name, p in ports(fmus["estimator"]).items():
-        if p.causality == "output" and (name.startswith(ESTIMATOR_PREFIX)
-                                        or name in (ESTIMATOR_HEALTH, "health_alarm")):
+        if p.causality == "output" and p.type == "Real" and (
+                name.startswith(ESTIMATOR_PREFIX) or name == ESTIMATOR_HEALTH):
             out[name] = (f"estimator.{name}", p)
     return out
 
@@ -177,7 +192,11 @@ def resolve(choice: str, fmus: dict[str, Path]) -> ControllerWiring:
         if p.causality != "input" or f"controller.{name}" in SAFETY_LEFT_AT_START:
             continue                     # safe_mode_reset: the master's, left at 0 in a run
         if name not in offers:
-            missing.append(str(p))
+            if name in NOT_CONNECTABLE:
+                problems.append(f"input {name} ({p.type}) cannot be connected: "
+                                + NOT_CONNECTABLE[name])
+            else:
+                missing.append(str(p))
             continue
         src, o = offers[name]
         if p.type != o.type or (p.unit or None) != (o.unit or None):

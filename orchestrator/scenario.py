@@ -30,7 +30,9 @@ STRATEGY_LABELS = {"none": "uncontrolled", "tmd": "passive TMD", "amd": "active 
 def strategy_label(strategy: str, controller: str = "mrsmc") -> str:
     """With a controller other than the MRSMC, the active strategy is named after it."""
     if controller != "mrsmc" and STRATEGIES.get(strategy) == "amd":
-        return f"active {controller.upper() if controller == 'lqg' else controller}"
+        from .controllers import CONTROLLERS
+        spec = CONTROLLERS.get(controller)
+        return f"active {spec.label if spec is not None and spec.label else controller}"
     return STRATEGY_LABELS.get(strategy, strategy)
 
 #: Table 3 of the paper: story -> (peak AMD/TMD, peak AMD/none, L2 AMD/TMD, L2 AMD/none);
@@ -302,7 +304,16 @@ def controller_start_values(scenario: Scenario, wiring) -> dict:
             out[name] = value
     if wiring.spec is not None and wiring.spec.noise_parameter:
         out[wiring.spec.noise_parameter] = scenario.noise_rms
-    return {**out, **scenario.sets.get("controller", {})}
+    sets = scenario.sets.get("controller", {})
+    if wiring.spec is not None and wiring.spec.step_parameter:
+        name = wiring.spec.step_parameter
+        out[name] = scenario.step                          # its design is for the loop's step
+        if name in sets and float(sets[name]) != scenario.step:
+            raise SystemStructureError(
+                f"--set controller.{name}={sets[name]}: controller {wiring.label} refuses a "
+                f"step other than its {name}, and the loop's --step is {scenario.step:g} s "
+                f"(leave {name} out: it follows --step)")
+    return {**out, **sets}
 
 
 def uses_mrsmc(wiring) -> bool:

@@ -267,3 +267,42 @@ def load_tuned_gains(path: Path) -> GainSet:
         return GainSet(**data["best"]["gains"])
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ParameterError(f"--gains {path}: not a tune.json with best.gains ({exc})") from None
+
+
+def cmd_tune_mrsmc(args, scenario: Scenario) -> int:
+    """``amd-cosim tune`` (``--controller mrsmc``): search, confirm, verdict; exit 1 if refused."""
+    from .outdir import result_folder
+    from .records import load_record
+    training = None
+    if args.training_records:
+        training = [load_record(r.strip()) for r in args.training_records.split(",") if r.strip()]
+    with result_folder(Path(args.out) if args.out else Path("results") / f"{scenario.name}_tune",
+                       args.overwrite) as (tmp, out):
+        report = tune(scenario, args.force_limit, args.stroke_limit, args.tune_duration,
+                      args.max_evaluations, tmp, confirm=not args.no_confirm,
+                      fmu_dir=Path(args.fmus), progress=not args.quiet, training=training,
+                      min_damping=args.min_damping)
+        confirmation = (json.loads((tmp / "confirm" / "metrics.json").read_text())
+                        if "confirmation" in report else None)
+    b = report["best"]
+    if b is not None:
+        g = b["gains"]
+        print(f"best gains ({report['evaluations']} runs, {report['search_wall_s']:.0f} s): "
+              + ", ".join(f"{k} = {g[k]:.4g}"
+                          for k in ("C_c", "a", "b", "w1", "w2", "T_w", "T_f", "q2"))
+              + f"; J = {b['J']:.4f} (true states, {report['tune_duration_s']:g} s of "
+              f"{', '.join(report['training_records'])}), zero-dynamics damping ratio >= "
+              f"{b['min_damping_ratio']:.3f}")
+    if confirmation is not None:
+        from .scenario import print_summary
+        print(f"confirmed through the FMUs with the UKF over the whole run ({out}/confirm/):")
+        print_summary(confirmation)
+    v = report["verdict"]
+    if not v["recommended"]:
+        print(f"NOT recommended (written to {out}/tune_refused.json, no tune.json):")
+        for r in v["reasons"]:
+            print(f"  - {r}")
+        return 1
+    print(f"written to {out}/tune.json (run with --gains {out}/tune.json)"
+          + ("" if v["confirmed"] else "; NOT confirmed through the FMUs (--no-confirm)"))
+    return 0

@@ -190,12 +190,17 @@ def tune_lqg(scenario: Scenario, force_limit: float, stroke_limit: float, durati
     if max_evaluations < 1:
         raise ParameterError(f"--max-evaluations {max_evaluations!r}: must be >= 1")
     step = scenario.step
+    if scenario.record.name in tuple(training) and scenario.record.name not in COMPARISON_RECORDS:
+        raise ParameterError(f"--training-records {scenario.record.name}: the record the design "
+                             "is confirmed on (--record), never used for the search")
     records = training_records(scenario.pga, step, duration, tuple(training))
     tmd = {}
     for name, a_g in records.items():
         r = simulate(plant_model("tmd", stroke_limit), a_g[:-1], step)
         tmd[name] = drift_criteria(r[:, RESPONSE["interstory_drift"]])
-    base = LQGWeights(noise_rms=scenario.noise_rms)
+    # the fixed design parameters a --set may give (validation.check_tune_sets)
+    fixed = {k: float(v) for k, v in scenario.sets.get("controller", {}).items() if k in _FIXED}
+    base = replace(LQGWeights(noise_rms=scenario.noise_rms), **fixed).validate()
     history = []
 
     def weights_of(theta) -> LQGWeights:

@@ -361,6 +361,8 @@ def _set(value, args, ctx):
             raise UsageError("--set", item, f"{inst}.{name} is set by {SCENARIO_OWNED[inst][name]}")
         ctx.sets.setdefault(inst, {})[name] = val
         ctx.set_items[(inst, name)] = item
+    if args.command == "tune":
+        check_tune_sets(args, ctx)
     if ctx.strategies:
         from .system import system_for
         used = {inst for s in ctx.strategies for inst, _ in system_for(s).instances}
@@ -372,6 +374,24 @@ def _set(value, args, ctx):
     if ctx.sets:
         check_set_values(args, ctx)
     check_step_stability(args, ctx)
+
+
+def check_tune_sets(args, ctx) -> None:
+    """tune searches in-process on the nominal plant and estimator, so a --set of either (or
+    of a searched weight) would reach only its confirmation: refused. The LQG's design
+    parameters that the search keeps fixed (``tune_lqg._FIXED``) may be set: the search and
+    the confirmation use them."""
+    settable = ()
+    if getattr(args, "controller", None) == "lqg":
+        from .tune_lqg import _FIXED
+        settable = _FIXED
+    for (inst, name), item in ctx.set_items.items():
+        if inst == "controller" and name in settable:
+            continue
+        raise UsageError("--set", item, "tune searches in-process on the nominal plant and "
+                         "estimator, so this would reach only its confirmation; "
+                         + ("settable in tune: " + ", ".join(f"controller.{n}" for n in settable)
+                            if settable else "tune takes no --set"))
 
 
 #: commands whose --out is a results folder (written through outdir.result_folder)

@@ -129,6 +129,7 @@ def test_readme_sweep_on_a_local_cluster(tmp_path, fmu_dir):
         assert rows.loc["tmd", "pga_m_s2"] == 4.9
     md = (out / "benchmark.md").read_text()
     assert "| tmd | J1 |" in md and "fig_j1_vs_intensity.png" in md
+    assert "- controller of the amd strategy: `mrsmc`" in md
     assert (out / "fig_criteria_by_strategy.png").stat().st_size > 10000
     assert table["code_version"].str.startswith("0.").all()
     assert table["fmu_plant_sha256"].str.len().eq(16).all()
@@ -224,5 +225,7 @@ def test_a_case_in_safe_mode_is_marked_in_the_table_and_the_report(tmp_path, fmu
     assert table.loc[["none", "tmd"], "safe_mode"].isna().all()
     assert pd.isna(table.loc["amd", "health_alarm_reason"])       # not the estimator's alarm
     md = (tmp_path / "b" / "benchmark.md").read_text()
+    assert "- controller of the amd strategy: `lqg` (LQG (H2)" in md
+    assert "no force or stroke limit" in md
     assert "1 of 1 controlled cases went to the safe mode" in md
     assert "| p695-ff:RSN953:a | 1 | amd | 0.056 | commanded force beyond" in md

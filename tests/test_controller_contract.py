@@ -132,7 +132,7 @@ def test_missing_inputs_and_unit_mismatches_are_one_error_before_the_first_step(
     assert "input(s) not offered by the system: roof_drift (m)" in err
     assert "input est_velocity_3 is Real in m/s2, the system offers Real in m/s" in err
     assert "The system offers: measured_acceleration_1 (m/s2)" in err and "est_k_3 (N/m)" in err
-    assert "health (Integer)" in err
+    assert "health_alarm (1)" in err and "(Integer)" not in err     # only Real signals offered
     assert not out.exists()                              # nothing ran, nothing was written
     for args, text in ((["--controller", "pid"], "--controller pid: expected mrsmc, lqg"),
                        (["--controller", str(tmp_path / "no.fmu")], "no such file"),
@@ -142,6 +142,49 @@ def test_missing_inputs_and_unit_mismatches_are_one_error_before_the_first_step(
         p = run("run", *args, "--duration", "1", "--fmus", str(fmu_dir), "--out", str(out))
         assert p.returncode == 2 and text in p.stderr, p.stderr
         assert not out.exists()
+
+
+MODEL_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="HealthBits" guid="{{0d9c3c1e-9c1b-4a53-9a61-1d2f3e4a5b6c}}"
+    variableNamingConvention="flat" numberOfEventIndicators="0">
+  <CoSimulation modelIdentifier="HealthBits"/>
+  <UnitDefinitions><Unit name="N"/><Unit name="m/s2"/></UnitDefinitions>
+  <ModelVariables>
+    <ScalarVariable name="U" valueReference="0" causality="output" variability="continuous"
+        initial="exact"><Real unit="N" start="0"/></ScalarVariable>
+    <ScalarVariable name="{name}" valueReference="1" causality="input" variability="discrete">
+        <Integer start="0"/></ScalarVariable>
+  </ModelVariables>
+  <ModelStructure><Outputs><Unknown index="1"/></Outputs></ModelStructure>
+</fmiModelDescription>
+"""
+
+
+@pytest.mark.parametrize("name, text", [
+    ("U", "no output U"),           # U declared as an Integer input instead of the Real output
+    ("health", "input health (Integer) cannot be connected: the estimator's health bits are an "
+               "Integer output; take health_alarm (Real, 0 or 1)"),
+    ("measured_acceleration_1", "input measured_acceleration_1 is Integer in no unit, the system "
+                                "offers Real in m/s2"),
+])
+def test_an_input_the_master_cannot_connect_is_refused_by_name_before_the_first_step(
+        tmp_path, fmu_dir, name, text):
+    """The master moves Real signals only: an Integer input is one error naming it (with the
+    signal to take instead), not a failure once the FMUs are instantiated. The FMU here is a
+    model description alone: the contract is checked before any binary is loaded."""
+    fmu = tmp_path / "HealthBits.fmu"
+    with zipfile.ZipFile(fmu, "w") as z:
+        xml = MODEL_DESCRIPTION.format(name=name)
+        if name == "U":             # only the Integer input U: no output U at all
+            xml = xml.replace('<ScalarVariable name="U" valueReference="0" causality="output"',
+                              '<ScalarVariable name="force" valueReference="0" causality="output"')
+        z.writestr("modelDescription.xml", xml)
+    out = tmp_path / "r"
+    p = run("run", "--controller", str(fmu), "--duration", "1", "--fmus", str(fmu_dir),
+            "--out", str(out), "--quiet")
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    assert text in p.stderr.strip().splitlines()[-1], p.stderr
+    assert not out.exists()
 
 
 def test_wiring_by_name_reproduces_the_ssd_for_the_mrsmc(fmu_dir):
@@ -165,6 +208,8 @@ def test_wiring_by_name_reproduces_the_ssd_for_the_mrsmc(fmu_dir):
 
 def test_export_ssp_writes_the_system_with_the_chosen_controller(tmp_path, fmu_dir, third_party):
     for choice, fmu_file, estimator in (("lqg", "lqg.fmu", True),
+                                        (str(third_party["acceleration"]), "AccelerationFeedback.fmu",
+                                         False),     # takes no estimator output: left out
                                         (str(third_party["velocity"]), "VelocityFeedback.fmu", True)):
         out = tmp_path / f"{Path(fmu_file).stem}.ssp"
         p = run("export-ssp", "--controller", choice, "--out", str(out), "--fmus", str(fmu_dir))
@@ -246,3 +291,60 @@ def test_readme_lqg_commands(tmp_path, fmu_dir, shared_data, command):
             report["confirmation"]["peak_stroke_m"] <= 0.7 * 1.0001
         assert p.returncode == (0 if ok else 1), p.stdout + p.stderr
         assert (tuned / "tune.json").exists() == ok
+
+
+def test_the_lqg_is_designed_for_the_loops_step(tmp_path, fmu_dir):
+    """``--step`` reaches the LQG's ``design_step`` (its design is for the step it runs at; a
+    doStep of another size is refused inside the FMU), and a ``--set`` that contradicts
+    ``--step`` is one error before anything runs."""
+    out = tmp_path / "r"
+    p = run("run", "--controller", "lqg", "--step", "0.0005", "--duration", "0.2",
+            "--strategies", "amd", "--fmus", str(fmu_dir), "--out", str(out), "--quiet",
+            "--no-figures")
+    assert p.returncode == 0, p.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["scenario"]["step_s"] == 0.0005 and m["runs"]["amd"]["peak_force_N"] > 0
+    assert m["scenario"]["gain_values"]["design_step"] == 0.0005
+    bad = tmp_path / "bad"
+    p = run("run", "--controller", "lqg", "--set", "controller.design_step=0.002",
+            "--duration", "0.2", "--fmus", str(fmu_dir), "--out", str(bad), "--quiet")
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert ("--set controller.design_step=0.002: controller lqg refuses a step other than its "
+            "design_step, and the loop's --step is 0.001 s") in p.stderr
+    assert not bad.exists()
+
+
+def test_the_benchmark_runs_a_third_party_controller_and_names_it(tmp_path, fmu_dir, third_party):
+    """``benchmark --controller PATH.fmu``: the amd strategy runs the third party's FMU, and
+    benchmark.md says which FMU ran, with the sha256 of its file."""
+    import hashlib
+    out = tmp_path / "b"
+    fmu = third_party["acceleration"]
+    p = run("benchmark", "--records", "p695-ff:RSN953:a", "--strategies", "tmd,amd",
+            "--duration", "1", "--controller", str(fmu), "--workers", "1", "--fmus", str(fmu_dir),
+            "--out", str(out), "--quiet", "--no-figures")
+    assert p.returncode == 0, p.stderr
+    import pandas as pd
+    table = pd.read_csv(out / "results.csv").set_index("strategy")
+    assert (table["status"] == "ok").all() and table.loc["amd", "peak_force_N"] > 0
+    md = (out / "benchmark.md").read_text()
+    digest = hashlib.sha256(fmu.read_bytes()).hexdigest()
+    assert (f"- controller of the amd strategy: `AccelerationFeedback.fmu` (third-party FMU, "
+            f"sha256 {digest}), no force or stroke limit") in md
+
+
+def test_every_registry_entry_names_what_exists():
+    """The registry is the one place that knows the shipped controllers: its core class is in
+    amdcosim_physics, its FMU source file is in fmus/, its tune command (if any) is a function
+    of the orchestrator, and its gain sets are parameters of its core's design."""
+    import importlib
+    import amdcosim_physics
+    root = Path(__file__).resolve().parents[1]
+    for name, spec in CONTROLLERS.items():
+        assert isinstance(getattr(amdcosim_physics, spec.core), type), name
+        assert (root / "fmus" / spec.folder / f"{spec.module}.py").is_file(), name
+        assert spec.label and spec.gain_sets and "default" in spec.gain_sets, name
+        if spec.tune:
+            module, function = spec.tune.split(":")
+            assert callable(getattr(importlib.import_module(f"amd_cosim.{module}"), function))
+    assert {n for n, s in CONTROLLERS.items() if s.tune} == {"mrsmc", "lqg"}
