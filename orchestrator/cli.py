@@ -168,11 +168,37 @@ def cmd_tune(args) -> int:
     return getattr(import_module(f".{module}", __package__), function)(args, _scenario(args, ctx))
 
 
+def export_bindings(args, fmus: dict) -> dict[str, dict]:
+    """The parameter values ``export-ssp``'s options imply: what ``run`` with the same
+    options would start the amd strategy's plant, estimator and controller with, where it
+    differs from what it starts them with without any (that is system.ssd's own, so the
+    default export is system.ssd byte for byte). Jacobi timing, as system.ssd's hosts."""
+    from .controllers import resolve
+    from .scenario import Scenario, parse_sets, start_values
+    wiring = None if args.controller == "mrsmc" else resolve(args.controller, fmus)
+
+    def values(**kw):
+        sc = Scenario(record=None, controller=args.controller, **kw)
+        return start_values(sc, "amd", False, scheme="jacobi", wiring=wiring)
+    chosen = {"sets": parse_sets(args.set), "observer": args.observer, "noise_rms": args.noise,
+              "force_limit": args.force_limit or 0.0, "stroke_limit": args.stroke_limit or 0.0}
+    if args.gains:
+        chosen["gains"] = args.gains
+        if args.controller == "mrsmc" and str(args.gains).endswith(".json"):
+            from .tune import load_tuned_gains
+            chosen.update(custom_gains=load_tuned_gains(Path(args.gains)), gains="tuned")
+    base, user = values(), values(**chosen)
+    out = {inst: {k: v for k, v in user[inst].items() if base[inst].get(k) != v}
+           for inst in ("plant", "estimator", "controller")}
+    return {inst: v for inst, v in out.items() if v}
+
+
 def cmd_export_ssp(args) -> int:
     from .ssp import export_ssp
     _prepare(args)
     fmus = build.ensure_built(Path(args.fmus))
-    path = export_ssp(Path(args.out), fmus, controller=args.controller)
+    path = export_ssp(Path(args.out), fmus, controller=args.controller,
+                      bindings=export_bindings(args, fmus))
     import zipfile
     with zipfile.ZipFile(path) as z:
         n = sum(name.endswith(".fmu") for name in z.namelist())
@@ -407,6 +433,8 @@ def make_parser() -> argparse.ArgumentParser:
                    help="controller in the system: mrsmc (with the UKF), lqg (H2, "
                         "accelerometers only) or the path of any controller .fmu "
                         "(docs/controllers.md)")
+    _add_controller_options(p, None, None)
+    _add_set(p, "plant, estimator or controller", "controller.drift_weight_1=2")
     _add_common(p, "the .ssp file to write", str(Path("build") / "amd_system.ssp"), quiet=False)
     p.set_defaults(func=cmd_export_ssp)
 

@@ -63,6 +63,55 @@ class SystemDescription:
         raise SystemStructureError(f"system {self.name}: no component {name!r}")
 
 
+def with_bindings(ssd_text: bytes, bindings: dict[str, dict], fmus: dict[str, Path]) -> bytes:
+    """``ssd_text`` with more parameter values bound: ``{component: {name: value}}``.
+
+    A value replaces the component's binding of the same name or is added to its
+    ParameterSet (created if it has none); its SSV type is the FMU variable's (read from
+    the component's FMU), so a ``--set`` string becomes the Real, Integer, Boolean or
+    String the FMU declares. Components not in the system are skipped.
+    """
+    from .controllers import ports
+    for prefix, uri in NS.items():
+        if prefix != "amd":
+            ET.register_namespace(prefix, uri)
+    root = ET.fromstring(ssd_text)
+    tag = lambda t, ns="ssd": f"{{{NS[ns]}}}{t}"
+    for comp in root.find("ssd:System", NS).find("ssd:Elements", NS).findall("ssd:Component", NS):
+        values = bindings.get(comp.get("name"))
+        if not values:
+            continue
+        variables = ports(fmus[Path(comp.get("source")).stem])
+        plist = comp.find("ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/"
+                          "ssv:ParameterSet/ssv:Parameters", NS)
+        if plist is None:
+            b = ET.SubElement(ET.SubElement(comp, tag("ParameterBindings")), tag("ParameterBinding"))
+            pset = ET.SubElement(ET.SubElement(b, tag("ParameterValues")), tag("ParameterSet", "ssv"),
+                                 version="1.0", name=comp.get("name"))
+            plist = ET.SubElement(pset, tag("Parameters", "ssv"))
+        existing = {el.get("name"): el for el in plist.findall("ssv:Parameter", NS)}
+        for name, value in values.items():
+            if name not in variables:
+                raise SystemStructureError(f"{comp.get('name')}.{name}: no such variable in "
+                                           f"{comp.get('source')}")
+            kind = variables[name].type
+            if kind == "Boolean":
+                text = "true" if str(value).lower() in ("1", "true", "yes") else "false"
+            elif kind == "Integer":
+                text = str(int(float(value)))
+            elif kind == "Real":
+                text = repr(float(value))
+            else:
+                text = str(value)
+            el = existing.get(name)
+            if el is None:
+                el = ET.SubElement(plist, tag("Parameter", "ssv"), name=name)
+            for child in list(el):
+                el.remove(child)
+            ET.SubElement(el, tag(kind, "ssv"), value=text)
+    return ET.tostring(root, encoding="utf-8", xml_declaration=True)
+
+
 def _value(el: ET.Element):
     for t, conv in (("Real", float), ("Integer", int), ("Boolean", lambda v: v in ("true", "1")),
                     ("String", str)):
@@ -213,10 +262,11 @@ def with_controller(ssd_text: bytes, wiring, parameters: dict) -> bytes:
 
 
 def export_ssp(out: Path, fmus: dict[str, Path], ssd: Path = SSD_PATH,
-               controller: str = "mrsmc") -> Path:
+               controller: str = "mrsmc", bindings: dict[str, dict] | None = None) -> Path:
     """Write an ``.ssp`` archive: SystemStructure.ssd and resources/<fmu>.fmu.
 
-    ``controller`` (a registry name or a controller ``.fmu``) replaces the SSD's MRSMC.
+    ``controller`` (a registry name or a controller ``.fmu``) replaces the SSD's MRSMC;
+    ``bindings`` (:func:`with_bindings`) adds parameter values, e.g. the limits of a run.
     """
     import tempfile
     from .controllers import gain_values, resolve
@@ -230,6 +280,8 @@ def export_ssp(out: Path, fmus: dict[str, Path], ssd: Path = SSD_PATH,
                 "noise_rms", 0.05)
         text = with_controller(text, wiring, params)
         fmus[wiring.path.stem] = wiring.path
+    if any(bindings.values() if bindings else ()):
+        text = with_bindings(text, bindings, fmus)
     with tempfile.TemporaryDirectory(prefix="amd_ssd_") as tmp:
         path = Path(tmp) / "SystemStructure.ssd"
         path.write_bytes(text)

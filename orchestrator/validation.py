@@ -400,6 +400,7 @@ RESULT_COMMANDS = ("run", "identify", "tune", "crosscheck")
 SET_INSTANCES = {"run": ("plant", "estimator", "controller"),
                  "benchmark": ("plant", "estimator", "controller"),
                  "tune": ("plant", "estimator", "controller"),
+                 "export-ssp": ("plant", "estimator", "controller"),
                  "identify": ("plant", "estimator"), "info": ("plant",)}
 #: parameters the command line sets itself (a --set of them would be overridden)
 SCENARIO_OWNED = {"plant": {"configuration": "--strategies"},
@@ -468,9 +469,19 @@ def check_set_values(args, ctx) -> None:
     base = Scenario(record=ctx.record, **kw)
     request = {}
     for inst, values in ctx.sets.items():
-        if inst == "controller" and getattr(args, "controller", "mrsmc") != "mrsmc":
-            continue        # another controller's parameters: checked by the run's contract
-                            # before the first step
+        choice = getattr(args, "controller", None) or "mrsmc"
+        if inst == "controller" and choice != "mrsmc":
+            from .controllers import CONTROLLERS
+            spec = CONTROLLERS.get(choice)
+            if spec is None:                 # a third-party FMU: its model description
+                _check_third_party_sets(choice, values, ctx)
+                continue
+            limits = {k: getattr(args, k) for k in ("force_limit", "stroke_limit")
+                      if getattr(args, k, None)}
+            request[inst] = {"fmu": spec.fmu, "sets": values,
+                             "base": {k: _jsonable(v) for k, v in
+                                      {**spec.gain_sets["default"], **limits}.items()}}
+            continue
         strategy = next((s for s in strategies if _has(s, inst)), strategies[0])
         sv = start_values(base, strategy, allow_unstable=True).get(inst, {})
         request[inst] = {"base": {k: _jsonable(v) for k, v in sv.items()}, "sets": values}
@@ -484,6 +495,29 @@ def check_set_values(args, ctx) -> None:
     if problems:
         inst, name, allowed = problems[0]
         raise UsageError("--set", ctx.set_items[(inst, name)], allowed)
+
+
+def _check_third_party_sets(path: str, values: dict, ctx) -> None:
+    """A third-party controller's --set: names and types from its model description."""
+    from .controllers import ports
+    mine = ports(Path(path))
+    params = sorted(n for n, p in mine.items() if p.causality == "parameter")
+    for name, text in values.items():
+        item = ctx.set_items[("controller", name)]
+        if name not in params:
+            close = difflib.get_close_matches(name, params, n=3)
+            hint = f" (did you mean {', '.join(close)}?)" if close else ""
+            raise UsageError("--set", item, f"{Path(path).name} has no parameter {name!r}{hint}; "
+                                            f"its parameters: {', '.join(params) or 'none'}")
+        kind = mine[name].type
+        try:
+            if kind in ("Real", "Integer"):
+                f = float(text)
+                if not math.isfinite(f) or (kind == "Integer" and f != int(f)):
+                    raise ValueError
+        except ValueError:
+            raise UsageError("--set", item, f"controller.{name} takes a "
+                                            f"{'whole number' if kind == 'Integer' else 'finite number'}") from None
 
 
 def _has(strategy: str, inst: str) -> bool:
@@ -553,7 +587,7 @@ def _child_check_sets(request: dict) -> list:
     from pythonfmu.enums import Fmi2Causality
     problems = []
     for inst, req in request.items():
-        cls, _ = _load_slave_class(INSTANCE_FMU[inst])
+        cls, _ = _load_slave_class(req.get("fmu", INSTANCE_FMU[inst]))
         with tempfile.TemporaryDirectory() as res:
             slave = cls(instance_name=inst, resources=res)
         by_name = {v.name: v for v in slave.vars.values()}

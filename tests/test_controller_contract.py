@@ -252,16 +252,22 @@ def _in_folder_with_fmus(tmp_path, fmu_dir) -> Path:
     return work
 
 
-def test_readme_export_ssp_with_the_lqg(tmp_path, fmu_dir):
+@pytest.mark.parametrize("command, archive, limits", [
+    ("amd-cosim export-ssp --controller lqg --out build/amd_system_lqg.ssp",
+     "amd_system_lqg.ssp", False),
+    ("amd-cosim export-ssp --controller lqg --force-limit 1e6 --stroke-limit 0.7 --out build/amd_system_lqg_1MN.ssp",
+     "amd_system_lqg_1MN.ssp", True)])
+def test_readme_export_ssp_with_the_lqg(tmp_path, fmu_dir, command, archive, limits):
     work = _in_folder_with_fmus(tmp_path, fmu_dir)
-    p = subprocess.run("amd-cosim export-ssp --controller lqg --out build/amd_system_lqg.ssp",
-                       shell=True, cwd=work, capture_output=True, text=True, timeout=600,
+    p = subprocess.run(command, shell=True, cwd=work, capture_output=True, text=True, timeout=600,
                        env={**os.environ, "PATH": f"{Path(EXE).parent}:{os.environ['PATH']}"})
     assert p.returncode == 0, p.stderr
-    with zipfile.ZipFile(work / "build" / "amd_system_lqg.ssp") as z:
+    with zipfile.ZipFile(work / "build" / archive) as z:
         assert sorted(z.namelist()) == ["SystemStructure.ssd", "resources/estimator.fmu",
                                         "resources/ground_motion.fmu", "resources/lqg.fmu",
                                         "resources/plant.fmu"]
+        ssd = z.read("SystemStructure.ssd").decode()
+    assert ('<ssv:Parameter name="stroke_max"><ssv:Real value="0.7"' in ssd) == limits
 
 
 @pytest.mark.paper
@@ -348,3 +354,78 @@ def test_every_registry_entry_names_what_exists():
             module, function = spec.tune.split(":")
             assert callable(getattr(importlib.import_module(f"amd_cosim.{module}"), function))
     assert {n for n, s in CONTROLLERS.items() if s.tune} == {"mrsmc", "lqg"}
+
+
+@pytest.mark.parametrize("controller, item, text", [
+    ("lqg", "controller.nope=1", "the controller FMU has no parameter 'nope'"),
+    ("lqg", "controller.drift_weight_1=-1", "refused by the controller FMU: drift_weight_1 = -1.0"),
+    ("velocity", "controller.gian=1", "VelocityFeedback.fmu has no parameter 'gian' (did you mean gain?)"),
+    ("velocity", "controller.gain=abc", "controller.gain takes a finite number"),
+])
+def test_a_bad_set_of_any_controller_is_refused_before_any_strategy_runs(
+        tmp_path, fmu_dir, third_party, controller, item, text):
+    """Before, another controller's --set was checked only when its FMU was instantiated, after
+    the none and tmd strategies had run."""
+    choice = str(third_party[controller]) if controller in third_party else controller
+    out = tmp_path / "r"
+    p = run("run", "--controller", choice, "--set", item, "--duration", "1",
+            "--fmus", str(fmu_dir), "--out", str(out), "--quiet")
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    assert p.stderr.strip().splitlines()[-1].startswith(f"amd-cosim run: error: --set {item}: ")
+    assert text in p.stderr
+    assert not list(tmp_path.iterdir())                  # nothing ran, nothing was written
+
+
+def test_export_ssp_binds_what_run_would_start_the_system_with(tmp_path, fmu_dir):
+    """``export-ssp --controller lqg --force-limit 1e6 --stroke-limit 0.7 --set ...`` binds the
+    limits (plant end-stops and actuator, the controller's clip and guard and load cell) and
+    the --set, typed as the FMUs declare them; libcosim, which applies the SSD's bindings
+    itself, then runs the LQG within 1 MN, where the unlimited export's LQG goes far beyond."""
+    import xml.etree.ElementTree as ET
+    ssv = "{http://ssp-standard.org/SSP1/SystemStructureParameterValues}"
+    paths = {}
+    for name, extra in (("limited", ["--force-limit", "1e6", "--stroke-limit", "0.7", "--set",
+                                     "controller.stroke_brake=0.5"]), ("unlimited", [])):
+        paths[name] = tmp_path / f"{name}.ssp"
+        p = run("export-ssp", "--controller", "lqg", *extra, "--out", str(paths[name]),
+                "--fmus", str(fmu_dir))
+        assert p.returncode == 0, p.stderr
+    with zipfile.ZipFile(paths["limited"]) as z:
+        root = ET.fromstring(z.read("SystemStructure.ssd"))
+    bound = {}
+    for comp in root.iter("{http://ssp-standard.org/SSP1/SystemStructureDescription}Component"):
+        for par in comp.iter(f"{ssv}Parameter"):
+            (typ,) = list(par)
+            bound[f"{comp.get('name')}.{par.get('name')}"] = (typ.tag[len(ssv):], typ.get("value"))
+    assert bound["plant.stroke_max"] == ("Real", "0.7")
+    assert bound["plant.actuator_force_limit"] == ("Real", "1000000.0")
+    assert bound["controller.force_limit"] == ("Real", "1000000.0")
+    assert bound["controller.stroke_limit"] == ("Real", "0.7")
+    assert bound["controller.actuator_force_limit"] == ("Real", "1000000.0")   # its load cell
+    assert bound["controller.stroke_brake"] == ("Real", "0.5")                 # the --set
+    assert bound["controller.noise_rms"] == ("Real", "0.05")
+    script = (
+        "import sys, json\n"
+        "from libcosimpy.CosimExecution import CosimExecution\n"
+        "from libcosimpy.CosimObserver import CosimObserver\n"
+        "from libcosimpy.CosimLogging import CosimLogLevel, log_output_level\n"
+        "log_output_level(CosimLogLevel.ERROR)\n"
+        "ex = CosimExecution.from_ssp_file(sys.argv[1], step_size=1_000_000)\n"
+        "obs = CosimObserver.create_last_value(); ex.add_observer(obs)\n"
+        "idx = ex.slave_index_from_instance_name('controller')\n"
+        "vr = [v.reference for v in ex.slave_variables(idx) if v.name.decode() == 'U'][0]\n"
+        "peak = 0.0\n"
+        "for k in range(1, 601):\n"                       # 6 s, U read every 10 ms
+        "    ex.simulate_until(target_time=k * 10_000_000)\n"
+        "    peak = max(peak, abs(obs.last_real_values(idx, [vr])[0]))\n"
+        "print('PEAK', json.dumps(peak), flush=True)\n")
+    peaks = {}
+    for name, path in paths.items():
+        p = subprocess.run([sys.executable, "-c", script, str(path)], capture_output=True,
+                           text=True, timeout=900)
+        assert p.returncode == 0, p.stderr[-2000:]
+        (line,) = [ln for ln in p.stdout.splitlines() if ln.startswith("PEAK ")]
+        peaks[name] = json.loads(line.split()[1])
+    # measured: 0.86 MN and 1.59 MN
+    assert 5e5 < peaks["limited"] <= 1e6 * (1 + 1e-12)
+    assert peaks["unlimited"] > 1.2e6
