@@ -26,6 +26,7 @@ import json
 import logging
 import math
 import os
+import re
 import subprocess
 import sys
 import time
@@ -65,16 +66,53 @@ class Settings:
     duration: float = 100.0
     step: float = 0.001
     scale: str = "pga"
-    gains: str = "default"
+    gains: str = "auto"                # auto: each controller's set for the limits, as run
     observer: str = "modified"
     noise_rms: float = 0.05
     force_limit: float = 0.0
     stroke_limit: float = 0.0
     sets: dict = field(default_factory=dict)
-    controller: str = "mrsmc"          # of the amd strategy: controllers.py name or a .fmu path
+    controller: str = "mrsmc"          # of the amd strategy: controllers.py name or a .fmu path,
+                                       # or a comma list: each its own strategy amd[NAME]
 
     def key(self) -> dict:
         return json.loads(json.dumps(asdict(self), sort_keys=True))
+
+    @property
+    def controllers(self) -> list[str]:
+        return [c.strip() for c in self.controller.split(",") if c.strip()]
+
+
+#: the amd strategy of one controller of several: amd[lqg], amd[mrsmc], amd[Path.fmu]
+_PER_CONTROLLER = re.compile(r"amd\[(.+)\]")
+
+
+def expand_strategies(strategies: list[str], settings: Settings) -> list[str]:
+    """With several ``--controller`` values, ``amd`` becomes one strategy per controller,
+    ``amd[NAME]`` (a .fmu by its file name); ``amd-oracle`` stays the MRSMC's."""
+    names = settings.controllers
+    if len(names) < 2:
+        return list(strategies)
+    out = []
+    for s in strategies:
+        out += [f"amd[{_short(c)}]" for c in names] if s == "amd" else [s]
+    return out
+
+
+def _short(controller: str) -> str:
+    return controller if not controller.lower().endswith(".fmu") else Path(controller).name
+
+
+def strategy_controller(strategy: str, settings: Settings) -> tuple[str, str]:
+    """A case's strategy of ``run`` and the controller it runs (``strategy_controller``
+    inverts :func:`expand_strategies`)."""
+    m = _PER_CONTROLLER.fullmatch(strategy)
+    names = settings.controllers
+    if m:
+        return "amd", next(c for c in names if _short(c) == m.group(1))
+    if len(names) > 1:                      # none, tmd, amd-oracle: the MRSMC's system
+        return strategy, "mrsmc"
+    return strategy, names[0]
 
 
 @dataclass(frozen=True)
@@ -235,11 +273,12 @@ def run_case(case: Case, motion: GroundMotion, pga: float, settings: Settings, f
     from .scenario import Scenario, gain_diagnosis, run_strategy, safety_metrics
     t0 = time.perf_counter()
     fmus = _worker_fmus(fmu_dir, fmu_sha)
+    strategy, controller = strategy_controller(case.strategy, settings)
     scenario = Scenario(record=motion, pga=pga, duration=settings.duration, step=settings.step,
                         sets={k: dict(v) for k, v in settings.sets.items()},
                         gains=settings.gains, observer=settings.observer,
                         noise_rms=settings.noise_rms, force_limit=settings.force_limit,
-                        stroke_limit=settings.stroke_limit, controller=settings.controller)
+                        stroke_limit=settings.stroke_limit, controller=controller)
     p = _plant_parameters(fmus["plant"], scenario.sets.get("plant", {}))
     truth = {"k_1": p["k_1"], "k_2": p["k_2"], "k_3": p["k_3"], "alpha": p["alpha_3"],
              "A": p["A_3"], "beta": p["beta_3"], "gamma": p["gamma_3"]}
@@ -247,20 +286,20 @@ def run_case(case: Case, motion: GroundMotion, pga: float, settings: Settings, f
     out = {"worker_pid": os.getpid(), "fmu_sha256": {n: fmu_sha[n] for n in fmus}}
     try:
         from .controllers import resolve
-        res = run_strategy(fmus, scenario, case.strategy, a_g, truth, progress=False,
-                           wiring=resolve(settings.controller, fmus), component=_POOL,
+        res = run_strategy(fmus, scenario, strategy, a_g, truth, progress=False,
+                           wiring=resolve(controller, fmus), component=_POOL,
                            record_extra=CRITERIA_RECORD)
     except MasterError as exc:
         raise RuntimeError(f"stopped after {exc.partial.steps_done} steps: {exc}") from None
     stopped = res.extra.get("stopped")
     if stopped is not None:
         hint = ""
-        if settings.controller == "mrsmc" and "controller" in res.data:
+        if controller == "mrsmc" and "controller" in res.data:
             hint = f" (gains: {gain_diagnosis(scenario, fmus).get('refusal', 'stable')})"
         raise RuntimeError(f"diverged at {stopped['time_s']:.3f} s: {stopped['reason']}{hint}")
     col = lambda n: res[f"plant.{n}"]          # noqa: E731
     stack = lambda names: np.column_stack([col(n) for n in names])   # noqa: E731
-    has_damper = case.strategy != "none"
+    has_damper = strategy != "none"
     force = res["controller.U"] if "controller" in res.data else None
     m = response_metrics(
         stack([f"interstory_drift_{i}" for i in (1, 2, 3)]),
@@ -370,6 +409,7 @@ def run_benchmark(records: list[str], intensities: list[float], strategies: list
     _check_settings(out, settings)
     motions = {r: load_record(r) for r in records}           # a bad id fails here, first
     scenario_check(settings)
+    strategies = expand_strategies(strategies, settings)
     fmus = build.ensure_built(fmu_dir)
     _check_controller(settings, fmus, strategies)
     shas = {n: file_sha256(p) for n, p in fmus.items()}
@@ -427,29 +467,44 @@ def scenario_check(settings: Settings) -> None:
     """Refuse bad settings before any work (the same checks as run)."""
     from .controllers import lookup
     from .scenario import Scenario
-    spec, _ = lookup(settings.controller)           # an unknown name or a missing file
+    names = settings.controllers
+    if not names:
+        raise BenchmarkError(f"--controller {settings.controller!r}: give at least one controller")
+    if len(set(map(_short, names))) != len(names):
+        raise BenchmarkError(f"--controller {settings.controller}: a controller is listed twice")
+    if len(names) > 1:
+        if settings.gains != "auto":
+            raise BenchmarkError(f"--gains {settings.gains}: with several controllers each takes "
+                                 "the set run gives it for the limits; leave --gains out")
+        if settings.sets.get("controller"):
+            raise BenchmarkError("--set controller.*: with several controllers it would apply to "
+                                 "each; run them in separate sweeps")
+    specs = [lookup(c)[0] for c in names]           # an unknown name or a missing file
     if not (settings.duration > 0 and math.isfinite(settings.duration)):
         raise BenchmarkError(f"--duration {settings.duration!r}: must be a positive number of seconds")
     unknown = set(settings.sets) - {"plant", "estimator", "controller"}
     if unknown:
         raise BenchmarkError(f"--set: no instance {sorted(unknown)[0]!r} (plant, estimator, controller)")
-    if spec is not None and spec.name == "mrsmc":
-        Scenario(record=None, gains=settings.gains).gain_values      # a bad gain-set name
+    if any(spec is not None and spec.name == "mrsmc" for spec in specs):
+        Scenario(record=None, gains=settings.gains, force_limit=settings.force_limit,
+                 stroke_limit=settings.stroke_limit).gain_values      # a bad gain-set name
 
 
 def _check_controller(settings: Settings, fmus: dict, strategies: list[str]) -> None:
-    """The controller's wiring, gains and limits, refused here as run refuses them."""
+    """Each controller's wiring, gains and limits, refused here as run refuses them."""
     from .controllers import resolve
     from .scenario import Scenario, controller_start_values, system_for, uses_mrsmc
-    wiring = resolve(settings.controller, fmus)
-    if not uses_mrsmc(wiring):
-        for s in strategies:
-            system_for(s, controller=wiring)             # amd-oracle needs the MRSMC
+    for s in strategies:
+        strategy, controller = strategy_controller(s, settings)
+        wiring = resolve(controller, fmus)
+        if uses_mrsmc(wiring):
+            continue
+        system_for(strategy, controller=wiring)         # amd-oracle needs the MRSMC
         controller_start_values(Scenario(record=None, gains=settings.gains,
                                          force_limit=settings.force_limit,
-                                         stroke_limit=settings.stroke_limit,
+                                         stroke_limit=settings.stroke_limit, step=settings.step,
                                          sets={k: dict(v) for k, v in settings.sets.items()},
-                                         controller=settings.controller), wiring)
+                                         controller=controller), wiring)
 
 
 # ------------------------------------------------------------------ the table
@@ -508,17 +563,22 @@ def summarise(table) -> list[dict]:
 
 
 def _controller_line(settings: Settings) -> str:
-    """Which controller ran, with its limits; a third-party FMU with its file's sha256."""
+    """Which controllers ran, with the limits; a third-party FMU with its file's sha256."""
     import hashlib
     from .controllers import CONTROLLERS
     limits = ", ".join(f"{name} {v:g} {unit}" for name, v, unit in (
         ("force limit", settings.force_limit, "N"), ("stroke limit", settings.stroke_limit, "m"))
         if v) or "no force or stroke limit"
-    if settings.controller in CONTROLLERS:
-        return f"`{settings.controller}` ({CONTROLLERS[settings.controller].description}), {limits}"
-    path = Path(settings.controller)
-    digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    return f"`{path.name}` (third-party FMU, sha256 {digest}), {limits}"
+    several = len(settings.controllers) > 1
+    parts = []
+    for c in settings.controllers:
+        where = f" in amd[{_short(c)}]" if several else ""
+        if c in CONTROLLERS:
+            parts.append(f"`{c}` ({CONTROLLERS[c].description}){where}")
+        else:
+            digest = hashlib.sha256(Path(c).read_bytes()).hexdigest()
+            parts.append(f"`{Path(c).name}` (third-party FMU, sha256 {digest}){where}")
+    return "; ".join(parts) + f", {limits}"
 
 
 def write_outputs(out: Path, table, settings: Settings, figures: bool = True) -> dict:
@@ -538,7 +598,9 @@ def write_outputs(out: Path, table, settings: Settings, figures: bool = True) ->
              f"(scaled by {settings.scale}), strategies {', '.join(dict.fromkeys(table['strategy']))}",
              f"- {settings.duration:g} s at {1 / settings.step:g} Hz, gains `{settings.gains}`, "
              f"observer `{settings.observer}`, sensor noise {settings.noise_rms:g} m/s2",
-             f"- controller of the amd strategy: {_controller_line(settings)}",
+             (f"- controllers of the amd strategies: {_controller_line(settings)}"
+              if len(settings.controllers) > 1 else
+              f"- controller of the amd strategy: {_controller_line(settings)}"),
              f"- {len(table)} cases, {len(failed)} failed; code {table['code_version'].iloc[0]}",
              "- criteria J1-J14: docs/benchmark.md (J1-J10, J12-J14 over the uncontrolled run "
              "of the same record and intensity; J11 over the weight)", "",

@@ -484,8 +484,11 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--step", type=float, default=0.001, help="communication step in s")
     p.add_argument("--controller", default="mrsmc",
                    help="controller of the amd strategy, as for run: mrsmc, lqg or a .fmu path "
-                        "(a path every worker sees)")
-    p.add_argument("--gains", default="default", help="gain set of the controller, as for run")
+                        "(a path every worker sees); a comma list runs each in its own "
+                        "strategy amd[NAME] (a .fmu by its file name), in one sweep")
+    p.add_argument("--gains", default="auto",
+                   help="gain set of the controller, as for run (auto: the set designed for "
+                        "--force-limit and --stroke-limit; with several controllers, auto only)")
     p.add_argument("--observer", default="modified", choices=["modified", "acceleration"],
                    help="estimator in the amd loop, as for run")
     p.add_argument("--noise", type=float, default=0.05, help="sensor-noise RMS in m/s2")

@@ -4,6 +4,7 @@ after a kill."""
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -229,3 +230,40 @@ def test_a_case_in_safe_mode_is_marked_in_the_table_and_the_report(tmp_path, fmu
     assert "no force or stroke limit" in md
     assert "1 of 1 controlled cases went to the safe mode" in md
     assert "| p695-ff:RSN953:a | 1 | amd | 0.056 | commanded force beyond" in md
+
+
+def test_several_controllers_in_one_sweep_equal_their_own_sweeps(tmp_path, fmu_dir):
+    """``--controller mrsmc,lqg``: the amd strategy runs once per controller, as amd[mrsmc] and
+    amd[lqg], each case the same as the single-controller sweep's amd case (same seeds, same
+    start values: the MRSMC takes the practical set for 1 MN / 0.7 m, as run gives it)."""
+    limits = dict(duration=1.0, force_limit=1e6, stroke_limit=0.7)
+    run_benchmark(["p695-ff:RSN953:a"], [1.0], ["none", "tmd", "amd"],
+                  Settings(controller="mrsmc,lqg", **limits), tmp_path / "both", fmu_dir,
+                  workers=1, progress=False, figures=False)
+    both = pd.read_csv(tmp_path / "both" / "results.csv").set_index("strategy")
+    assert sorted(both.index) == ["amd[lqg]", "amd[mrsmc]", "none", "tmd"]
+    assert (both["status"] == "ok").all()
+    for name in ("mrsmc", "lqg"):
+        run_benchmark(["p695-ff:RSN953:a"], [1.0], ["none", "amd"],
+                      Settings(controller=name, **limits), tmp_path / name, fmu_dir,
+                      workers=1, progress=False, figures=False)
+        one = pd.read_csv(tmp_path / name / "results.csv").set_index("strategy")
+        for col in ("J1", "J4", "peak_force_N", "peak_stroke_m"):
+            assert both.loc[f"amd[{name}]", col] == one.loc["amd", col], (name, col)
+    md = (tmp_path / "both" / "benchmark.md").read_text()
+    assert "- controllers of the amd strategies: `mrsmc`" in md and "in amd[lqg]" in md
+    assert "| amd[lqg] | J1 |" in md
+
+
+@pytest.mark.parametrize("settings, text", [
+    (Settings(controller="mrsmc,lqg", gains="practical"),
+     "--gains practical: with several controllers each takes the set run gives it"),
+    (Settings(controller="mrsmc,lqg", sets={"controller": {"D": "5"}}),
+     "--set controller.*: with several controllers it would apply to each"),
+    (Settings(controller="lqg,lqg"), "a controller is listed twice"),
+])
+def test_a_multi_controller_sweep_refuses_what_would_be_ambiguous(tmp_path, fmu_dir, settings, text):
+    with pytest.raises(BenchmarkError, match=re.escape(text)):
+        run_benchmark(["p695-ff:RSN953:a"], [1.0], ["none", "amd"], settings, tmp_path / "b",
+                      fmu_dir, workers=1, progress=False, figures=False)
+    assert not (tmp_path / "b" / "cases").exists()
