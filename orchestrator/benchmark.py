@@ -419,9 +419,20 @@ def run_benchmark(records: list[str], intensities: list[float], strategies: list
     pgas = {(r, i): scaled_pga(m, settings.scale, i) for r, m in motions.items() for i in intensities}
     cases_dir = out / "cases"
     cases_dir.mkdir(parents=True, exist_ok=True)
-    _write_atomic(out / "sweep.json", json.dumps(
+    # a third-party controller is a file the settings name by path: its content is pinned
+    third = third_party_sha256(settings)
+    stored = out / "sweep.json"
+    if stored.exists():
+        was = json.loads(stored.read_text()).get("controller_sha256", {})
+        changed = [c for c in third if c in was and was[c] != third[c]]
+        if changed:
+            raise BenchmarkError(f"--controller {changed[0]}: the file changed since the cases "
+                                 f"stored in {out} ran (sha256 {was[changed[0]][:12]}... then, "
+                                 f"{third[changed[0]][:12]}... now); use another --out")
+    _write_atomic(stored, json.dumps(
         {"settings": settings.key(), "records": records, "intensities": intensities,
-         "strategies": strategies, "first_period_s": period}, indent=2))
+         "strategies": strategies, "first_period_s": period, "controller_sha256": third},
+        indent=2))
     cases = [Case(r, i, s) for r in records for i in intensities for s in strategies]
     todo = [c for c in cases if not (cases_dir / f"{c.key}.json").exists()]
     bar = Progress(len(cases), len(cases) - len(todo), progress)
@@ -493,10 +504,15 @@ def scenario_check(settings: Settings) -> None:
 def _check_controller(settings: Settings, fmus: dict, strategies: list[str]) -> None:
     """Each controller's wiring, gains and limits, refused here as run refuses them."""
     from .controllers import resolve
-    from .scenario import Scenario, controller_start_values, system_for, uses_mrsmc
+    from .scenario import (Scenario, check_estimator_options, controller_start_values,
+                           system_for, uses_mrsmc)
     for s in strategies:
         strategy, controller = strategy_controller(s, settings)
         wiring = resolve(controller, fmus)
+        check_estimator_options(Scenario(record=None, sets={k: dict(v) for k, v in
+                                                            settings.sets.items()},
+                                         observer=settings.observer,
+                                         noise_rms=settings.noise_rms), wiring, [strategy])
         if uses_mrsmc(wiring):
             continue
         system_for(strategy, controller=wiring)         # amd-oracle needs the MRSMC
@@ -562,13 +578,19 @@ def summarise(table) -> list[dict]:
     return out
 
 
-def _controller_line(settings: Settings) -> str:
-    """Which controllers ran, with the limits; a third-party FMU with its file's sha256."""
-    import hashlib
+def third_party_sha256(settings: Settings) -> dict[str, str]:
+    """The sha256 of each third-party controller file of the sweep."""
     from .controllers import CONTROLLERS
-    limits = ", ".join(f"{name} {v:g} {unit}" for name, v, unit in (
-        ("force limit", settings.force_limit, "N"), ("stroke limit", settings.stroke_limit, "m"))
-        if v) or "no force or stroke limit"
+    return {c: file_sha256(Path(c)) for c in settings.controllers if c not in CONTROLLERS}
+
+
+def _controller_line(settings: Settings, sha: dict[str, str]) -> str:
+    """Which controllers ran, with the limits; a third-party FMU with the sha256 of its file
+    when the sweep ran (``sha``, stored in sweep.json)."""
+    from .controllers import CONTROLLERS
+    limits = ", ".join(f"{name} {v * scale:g} {unit}" for name, v, scale, unit in (
+        ("force limit", settings.force_limit, 1e-3, "kN"),
+        ("stroke limit", settings.stroke_limit, 1.0, "m")) if v) or "no force or stroke limit"
     several = len(settings.controllers) > 1
     parts = []
     for c in settings.controllers:
@@ -576,7 +598,7 @@ def _controller_line(settings: Settings) -> str:
         if c in CONTROLLERS:
             parts.append(f"`{c}` ({CONTROLLERS[c].description}){where}")
         else:
-            digest = hashlib.sha256(Path(c).read_bytes()).hexdigest()
+            digest = sha.get(c) or file_sha256(Path(c))
             parts.append(f"`{Path(c).name}` (third-party FMU, sha256 {digest}){where}")
     return "; ".join(parts) + f", {limits}"
 
@@ -592,15 +614,17 @@ def write_outputs(out: Path, table, settings: Settings, figures: bool = True) ->
         pass
     summary = summarise(table)
     failed = table[table["status"] != "ok"]
+    sweep = out / "sweep.json"
+    sha = json.loads(sweep.read_text()).get("controller_sha256", {}) if sweep.exists() else {}
     lines = [f"# amd-cosim benchmark", "",
              f"- {table['record'].nunique()} records, intensities "
              f"{', '.join(f'{v:g}' for v in sorted(table['intensity'].unique()))} "
              f"(scaled by {settings.scale}), strategies {', '.join(dict.fromkeys(table['strategy']))}",
              f"- {settings.duration:g} s at {1 / settings.step:g} Hz, gains `{settings.gains}`, "
              f"observer `{settings.observer}`, sensor noise {settings.noise_rms:g} m/s2",
-             (f"- controllers of the amd strategies: {_controller_line(settings)}"
+             (f"- controllers of the amd strategies: {_controller_line(settings, sha)}"
               if len(settings.controllers) > 1 else
-              f"- controller of the amd strategy: {_controller_line(settings)}"),
+              f"- controller of the amd strategy: {_controller_line(settings, sha)}"),
              f"- {len(table)} cases, {len(failed)} failed; code {table['code_version'].iloc[0]}",
              "- criteria J1-J14: docs/benchmark.md (J1-J10, J12-J14 over the uncontrolled run "
              "of the same record and intensity; J11 over the weight)", "",

@@ -174,12 +174,27 @@ def export_bindings(args, fmus: dict) -> dict[str, dict]:
     differs from what it starts them with without any (that is system.ssd's own, so the
     default export is system.ssd byte for byte). Jacobi timing, as system.ssd's hosts."""
     from .controllers import resolve
-    from .scenario import Scenario, parse_sets, start_values
+    from .scenario import Scenario, check_estimator_options, parse_sets, start_values
     wiring = None if args.controller == "mrsmc" else resolve(args.controller, fmus)
+    check_estimator_options(Scenario(record=None, sets=parse_sets(args.set),
+                                     observer=args.observer, noise_rms=args.noise),
+                            wiring, ["amd"])
 
     def values(**kw):
         sc = Scenario(record=None, controller=args.controller, **kw)
-        return start_values(sc, "amd", False, scheme="jacobi", wiring=wiring)
+        allow = False
+        if wiring is None:                   # the MRSMC: refused gains run as run runs them
+            from .scenario import gain_diagnosis
+            allow = not gain_diagnosis(sc, fmus)["stable"]
+        return start_values(sc, "amd", allow, scheme="jacobi", wiring=wiring)
+
+    def same(a, b) -> bool:                  # a --set string against a typed start value
+        if isinstance(a, str) != isinstance(b, str):
+            try:
+                return float(a) == float(b)
+            except (TypeError, ValueError):
+                return str(a).lower() == str(b).lower()
+        return a == b
     chosen = {"sets": parse_sets(args.set), "observer": args.observer, "noise_rms": args.noise,
               "force_limit": args.force_limit or 0.0, "stroke_limit": args.stroke_limit or 0.0}
     if args.gains:
@@ -188,7 +203,8 @@ def export_bindings(args, fmus: dict) -> dict[str, dict]:
             from .tune import load_tuned_gains
             chosen.update(custom_gains=load_tuned_gains(Path(args.gains)), gains="tuned")
     base, user = values(), values(**chosen)
-    out = {inst: {k: v for k, v in user[inst].items() if base[inst].get(k) != v}
+    out = {inst: {k: v for k, v in user[inst].items()
+                  if k not in base[inst] or not same(v, base[inst][k])}
            for inst in ("plant", "estimator", "controller")}
     return {inst: v for inst, v in out.items() if v}
 
@@ -272,6 +288,26 @@ def cmd_records(args) -> int:
     return 0
 
 
+def _check_benchmark_sets(args, settings) -> None:
+    """``benchmark --set``: the checks ``run`` makes (names, types and the FMUs' own parameter
+    checks, before any case), for each controller of the sweep."""
+    if not args.set:
+        return
+    import argparse as _argparse
+    from .validation import CHECKS, Context
+    names = settings.controllers
+    if len(names) > 1 and settings.sets.get("controller"):
+        return                               # refused by the sweep itself, with its reason
+    for c in names:
+        ns = _argparse.Namespace(command="benchmark", controller=c, set=args.set,
+                                 noise=args.noise, observer=args.observer,
+                                 force_limit=args.force_limit, stroke_limit=args.stroke_limit,
+                                 step=args.step)
+        ctx = Context("benchmark")
+        ctx.strategies = ["amd"]
+        CHECKS["set"](args.set, ns, ctx)
+
+
 def cmd_benchmark(args) -> int:
     from .benchmark import Settings, plan, run_benchmark
     from .scenario import parse_sets
@@ -283,6 +319,7 @@ def cmd_benchmark(args) -> int:
                         gains=args.gains, observer=args.observer, noise_rms=args.noise,
                         force_limit=args.force_limit, stroke_limit=args.stroke_limit,
                         sets=parse_sets(args.set), controller=args.controller)
+    _check_benchmark_sets(args, settings)
     out = Path(args.out)
     summary = run_benchmark(records, intensities, strategies, settings, out, Path(args.fmus),
                             workers=args.workers, scheduler=args.scheduler,
@@ -424,7 +461,8 @@ def make_parser() -> argparse.ArgumentParser:
     _add_controller_options(p, 1.0e6, 0.7)
     p.add_argument("--no-confirm", action="store_true",
                    help="skip the confirmation through the FMUs")
-    _add_set(p, "plant, estimator or controller", "k_1=9e7, controller.D=5")
+    _add_set(p, "controller (only the LQG's fixed design parameters: the search runs on the "
+                "nominal plant and estimator)", "controller.stroke_brake=0.5")
     _add_common(p, "results folder (default: results/<scenario>_tune)", overwrite=True)
     p.set_defaults(func=cmd_tune)
 

@@ -311,9 +311,31 @@ def controller_start_values(scenario: Scenario, wiring) -> dict:
         if name in sets and float(sets[name]) != scenario.step:
             raise SystemStructureError(
                 f"--set controller.{name}={sets[name]}: controller {wiring.label} refuses a "
-                f"step other than its {name}, and the loop's --step is {scenario.step:g} s "
-                f"(leave {name} out: it follows --step)")
+                f"step other than its {name}, and the loop's step is {scenario.step:g} s "
+                f"(leave {name} out: it follows the step, --step where the command has it)")
     return {**out, **sets}
+
+
+def check_estimator_options(scenario: Scenario, wiring, strategies) -> None:
+    """Before any work: the estimator's options only where the estimator runs (a controller
+    that takes none of its outputs leaves it out), and a sensor noise it can assume (> 0)."""
+    runs = [s for s in strategies if STRATEGIES.get(s) == "amd"]
+    if not runs:
+        return
+    if wiring is not None and not wiring.needs_estimator:
+        if scenario.sets.get("estimator"):
+            name = next(iter(scenario.sets["estimator"]))
+            raise SystemStructureError(
+                f"--set estimator.{name}: controller {wiring.label} takes none of the "
+                "estimator's outputs, so no estimator runs")
+        if scenario.observer != "modified":
+            raise SystemStructureError(
+                f"--observer {scenario.observer}: controller {wiring.label} takes none of the "
+                "estimator's outputs, so no estimator runs")
+    elif not scenario.noise_rms > 0:
+        raise SystemStructureError(
+            f"--noise {scenario.noise_rms:g}: the estimator of the amd strategy assumes this "
+            "sensor noise and needs it > 0 (m/s2)")
 
 
 def uses_mrsmc(wiring) -> bool:
@@ -450,6 +472,7 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path,
         for s in strategies:
             system_for(s, controller=wiring)           # refuses amd-oracle before any run
         controller_start_values(scenario, wiring)      # refuses bad gains and limits
+    check_estimator_options(scenario, wiring, strategies)
     out_dir.mkdir(parents=True, exist_ok=True)
     a_g = scenario.ground_acceleration()
     summary = plant_summary(fmus["plant"], scenario.sets.get("plant", {}))

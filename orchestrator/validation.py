@@ -478,6 +478,10 @@ def check_set_values(args, ctx) -> None:
                 continue
             limits = {k: getattr(args, k) for k in ("force_limit", "stroke_limit")
                       if getattr(args, k, None)}
+            if spec.noise_parameter and getattr(args, "noise", None) is not None:
+                limits[spec.noise_parameter] = args.noise
+            if spec.step_parameter and getattr(args, "step", None):
+                limits[spec.step_parameter] = args.step
             request[inst] = {"fmu": spec.fmu, "sets": values,
                              "base": {k: _jsonable(v) for k, v in
                                       {**spec.gain_sets["default"], **limits}.items()}}
@@ -510,14 +514,19 @@ def _check_third_party_sets(path: str, values: dict, ctx) -> None:
             raise UsageError("--set", item, f"{Path(path).name} has no parameter {name!r}{hint}; "
                                             f"its parameters: {', '.join(params) or 'none'}")
         kind = mine[name].type
+        wants = {"Real": "a finite number", "Integer": "a whole number in [-2^31, 2^31)",
+                 "Boolean": "true or false (1, 0, yes, no)"}.get(kind)
         try:
             if kind in ("Real", "Integer"):
                 f = float(text)
-                if not math.isfinite(f) or (kind == "Integer" and f != int(f)):
+                if not math.isfinite(f) or (kind == "Integer" and (f != int(f) or
+                                                                   not -2**31 <= f < 2**31)):
                     raise ValueError
+            elif kind == "Boolean" and str(text).strip().lower() not in (
+                    "1", "0", "true", "false", "yes", "no"):
+                raise ValueError
         except ValueError:
-            raise UsageError("--set", item, f"controller.{name} takes a "
-                                            f"{'whole number' if kind == 'Integer' else 'finite number'}") from None
+            raise UsageError("--set", item, f"controller.{name} takes {wants}") from None
 
 
 def _has(strategy: str, inst: str) -> bool:

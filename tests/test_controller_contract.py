@@ -316,7 +316,7 @@ def test_the_lqg_is_designed_for_the_loops_step(tmp_path, fmu_dir):
             "--duration", "0.2", "--fmus", str(fmu_dir), "--out", str(bad), "--quiet")
     assert p.returncode == 2 and "Traceback" not in p.stderr
     assert ("--set controller.design_step=0.002: controller lqg refuses a step other than its "
-            "design_step, and the loop's --step is 0.001 s") in p.stderr
+            "design_step, and the loop's step is 0.001 s") in p.stderr
     assert not bad.exists()
 
 
@@ -429,3 +429,105 @@ def test_export_ssp_binds_what_run_would_start_the_system_with(tmp_path, fmu_dir
     # measured: 0.86 MN and 1.59 MN
     assert 5e5 < peaks["limited"] <= 1e6 * (1 + 1e-12)
     assert peaks["unlimited"] > 1.2e6
+
+
+PARAMETERS_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="Switched" guid="{0d9c3c1e-9c1b-4a53-9a61-1d2f3e4a5b6d}"
+    variableNamingConvention="flat" numberOfEventIndicators="0">
+  <CoSimulation modelIdentifier="Switched"/>
+  <UnitDefinitions><Unit name="N"/><Unit name="m/s2"/></UnitDefinitions>
+  <ModelVariables>
+    <ScalarVariable name="U" valueReference="0" causality="output" variability="continuous"
+        initial="exact"><Real unit="N" start="0"/></ScalarVariable>
+    <ScalarVariable name="measured_acceleration_3" valueReference="1" causality="input"
+        variability="continuous"><Real unit="m/s2" start="0"/></ScalarVariable>
+    <ScalarVariable name="enabled" valueReference="2" causality="parameter" variability="fixed">
+        <Boolean start="true"/></ScalarVariable>
+    <ScalarVariable name="count" valueReference="3" causality="parameter" variability="fixed">
+        <Integer start="1"/></ScalarVariable>
+  </ModelVariables>
+  <ModelStructure><Outputs><Unknown index="1"/></Outputs></ModelStructure>
+</fmiModelDescription>
+"""
+
+
+@pytest.mark.parametrize("args, text", [
+    (["--set", "controller.enabled=maybe"], "controller.enabled takes true or false"),
+    (["--set", "controller.count=1e12"], "controller.count takes a whole number in [-2^31, 2^31)"),
+    (["--set", "controller.count=2.5"], "controller.count takes a whole number"),
+    (["--observer", "acceleration"], "--observer acceleration: controller Switched.fmu takes none "
+                                     "of the estimator's outputs, so no estimator runs"),
+    (["--set", "estimator.initial_factor=0.8"], "--set estimator.initial_factor: controller "
+                                                "Switched.fmu takes none of the estimator's outputs"),
+])
+def test_options_a_third_party_controller_cannot_use_are_refused_before_any_work(
+        tmp_path, fmu_dir, args, text):
+    """Booleans and Integers of a third party's parameters are checked as the FMI types allow;
+    the estimator's options with a controller that leaves the estimator out are refused (they
+    were dropped without a word). A model description alone: nothing is loaded."""
+    fmu = tmp_path / "Switched.fmu"
+    with zipfile.ZipFile(fmu, "w") as z:
+        z.writestr("modelDescription.xml", PARAMETERS_DESCRIPTION)
+    out = tmp_path / "r"
+    p = run("run", "--controller", str(fmu), *args, "--duration", "1", "--fmus", str(fmu_dir),
+            "--out", str(out), "--quiet")
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    assert text in p.stderr, p.stderr
+    assert not out.exists()
+
+
+def test_a_noise_the_estimator_cannot_assume_is_refused_before_any_work(tmp_path, fmu_dir,
+                                                                        third_party):
+    out = tmp_path / "r"
+    p = run("run", "--noise", "0", "--duration", "0.2", "--fmus", str(fmu_dir), "--out", str(out),
+            "--quiet")
+    assert p.returncode == 2 and "--noise 0: the estimator of the amd strategy assumes" in p.stderr
+    assert not list(tmp_path.iterdir())
+    # a controller without the estimator runs on noise-free accelerometers
+    p = run("run", "--noise", "0", "--controller", str(third_party["acceleration"]),
+            "--strategies", "amd", "--duration", "0.2", "--fmus", str(fmu_dir), "--out", str(out),
+            "--quiet", "--no-figures")
+    assert p.returncode == 0, p.stderr
+
+
+def test_benchmark_checks_its_set_as_run_does(tmp_path, fmu_dir):
+    out = tmp_path / "b"
+    p = run("benchmark", "--records", "p695-ff:RSN953:a", "--strategies", "none,amd",
+            "--controller", "lqg", "--set", "controller.drift_weight_1=-1", "--duration", "1",
+            "--workers", "1", "--fmus", str(fmu_dir), "--out", str(out), "--quiet")
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    assert "--set controller.drift_weight_1=-1: refused by the controller FMU" in p.stderr
+    assert not out.exists()
+
+
+def test_export_ssp_of_the_printed_gains_runs_them_as_run_does(tmp_path, fmu_dir):
+    """``--gains paper``: the controller FMU refuses the printed gains unless allow_unstable;
+    run sets it (and no safe mode) to show the divergence, so the export binds the same."""
+    out = tmp_path / "p.ssp"
+    p = run("export-ssp", "--gains", "paper", "--out", str(out), "--fmus", str(fmu_dir))
+    assert p.returncode == 0, p.stderr
+    with zipfile.ZipFile(out) as z:
+        ssd = z.read("SystemStructure.ssd").decode()
+    assert '<ssv:Parameter name="allow_unstable"><ssv:Boolean value="true"' in ssd
+    assert '<ssv:Parameter name="supervise"><ssv:Boolean value="false"' in ssd
+    # a --set equal to the start value binds nothing: system.ssd byte for byte
+    same = tmp_path / "s.ssp"
+    p = run("export-ssp", "--set", "plant.noise_rms=0.05", "--out", str(same), "--fmus", str(fmu_dir))
+    assert p.returncode == 0, p.stderr
+    from amd_cosim.ssp import SSD_PATH
+    with zipfile.ZipFile(same) as z:
+        assert z.read("SystemStructure.ssd") == SSD_PATH.read_bytes()
+
+
+def test_a_resumed_sweep_refuses_a_third_party_fmu_that_changed(tmp_path, fmu_dir, third_party):
+    import shutil
+    from amd_cosim.benchmark import BenchmarkError, Settings, run_benchmark
+    fmu = tmp_path / "Mine.fmu"
+    shutil.copy(third_party["acceleration"], fmu)
+    settings = Settings(duration=0.2, controller=str(fmu))
+    run_benchmark(["p695-ff:RSN953:a"], [1.0], ["none", "amd"], settings, tmp_path / "b",
+                  fmu_dir, workers=1, progress=False, figures=False)
+    shutil.copy(third_party["velocity"], fmu)           # another FMU under the same path
+    with pytest.raises(BenchmarkError, match="the file changed since the cases stored"):
+        run_benchmark(["p695-ff:RSN953:a"], [1.0], ["none", "amd"], settings, tmp_path / "b",
+                      fmu_dir, workers=1, progress=False, figures=False)
