@@ -144,20 +144,33 @@ def test_missing_inputs_and_unit_mismatches_are_one_error_before_the_first_step(
         assert not out.exists()
 
 
-MODEL_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
-<fmiModelDescription fmiVersion="2.0" modelName="HealthBits" guid="{{0d9c3c1e-9c1b-4a53-9a61-1d2f3e4a5b6c}}"
-    variableNamingConvention="flat" numberOfEventIndicators="0">
-  <CoSimulation modelIdentifier="HealthBits"/>
-  <UnitDefinitions><Unit name="N"/><Unit name="m/s2"/></UnitDefinitions>
-  <ModelVariables>
-    <ScalarVariable name="U" valueReference="0" causality="output" variability="continuous"
-        initial="exact"><Real unit="N" start="0"/></ScalarVariable>
-    <ScalarVariable name="{name}" valueReference="1" causality="input" variability="discrete">
-        <Integer start="0"/></ScalarVariable>
-  </ModelVariables>
-  <ModelStructure><Outputs><Unknown index="1"/></Outputs></ModelStructure>
-</fmiModelDescription>
-"""
+def description_only_fmu(path: Path, variables: list[tuple]) -> Path:
+    """An FMU archive holding a model description alone (the contract and the --set checks
+    read nothing else, so nothing is ever loaded from it): ``variables`` are
+    (name, causality, type, unit or None, start); the first is the output ``U`` if given."""
+    rows = []
+    for vr, (name, causality, kind, unit, start) in enumerate(variables):
+        variability = {"parameter": "fixed"}.get(causality, "continuous" if kind == "Real"
+                                                  else "discrete")
+        unit_attr = f' unit="{unit}"' if unit else ""
+        initial = ' initial="exact"' if causality == "output" else ""
+        rows.append(f'<ScalarVariable name="{name}" valueReference="{vr}" causality="{causality}" '
+                    f'variability="{variability}"{initial}><{kind}{unit_attr} start="{start}"/>'
+                    '</ScalarVariable>')
+    outputs = [i + 1 for i, v in enumerate(variables) if v[1] == "output"]
+    xml = ('<?xml version="1.0" encoding="UTF-8"?>\n'
+           f'<fmiModelDescription fmiVersion="2.0" modelName="{path.stem}" '
+           'guid="{0d9c3c1e-9c1b-4a53-9a61-1d2f3e4a5b6c}" variableNamingConvention="flat" '
+           f'numberOfEventIndicators="0"><CoSimulation modelIdentifier="{path.stem}"/>'
+           '<UnitDefinitions><Unit name="N"/><Unit name="m/s2"/></UnitDefinitions>'
+           '<ModelVariables>' + "".join(rows) + '</ModelVariables><ModelStructure><Outputs>'
+           + "".join(f'<Unknown index="{i}"/>' for i in outputs)
+           + '</Outputs></ModelStructure></fmiModelDescription>\n')
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("modelDescription.xml", xml)
+    return path
+
+
 
 
 @pytest.mark.parametrize("name, text", [
@@ -172,13 +185,9 @@ def test_an_input_the_master_cannot_connect_is_refused_by_name_before_the_first_
     """The master moves Real signals only: an Integer input is one error naming it (with the
     signal to take instead), not a failure once the FMUs are instantiated. The FMU here is a
     model description alone: the contract is checked before any binary is loaded."""
-    fmu = tmp_path / "HealthBits.fmu"
-    with zipfile.ZipFile(fmu, "w") as z:
-        xml = MODEL_DESCRIPTION.format(name=name)
-        if name == "U":             # only the Integer input U: no output U at all
-            xml = xml.replace('<ScalarVariable name="U" valueReference="0" causality="output"',
-                              '<ScalarVariable name="force" valueReference="0" causality="output"')
-        z.writestr("modelDescription.xml", xml)
+    out_name = "force" if name == "U" else "U"      # with an Integer input U: no output U
+    fmu = description_only_fmu(tmp_path / "HealthBits.fmu", [
+        (out_name, "output", "Real", "N", 0), (name, "input", "Integer", None, 0)])
     out = tmp_path / "r"
     p = run("run", "--controller", str(fmu), "--duration", "1", "--fmus", str(fmu_dir),
             "--out", str(out), "--quiet")
@@ -431,24 +440,6 @@ def test_export_ssp_binds_what_run_would_start_the_system_with(tmp_path, fmu_dir
     assert peaks["unlimited"] > 1.2e6
 
 
-PARAMETERS_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
-<fmiModelDescription fmiVersion="2.0" modelName="Switched" guid="{0d9c3c1e-9c1b-4a53-9a61-1d2f3e4a5b6d}"
-    variableNamingConvention="flat" numberOfEventIndicators="0">
-  <CoSimulation modelIdentifier="Switched"/>
-  <UnitDefinitions><Unit name="N"/><Unit name="m/s2"/></UnitDefinitions>
-  <ModelVariables>
-    <ScalarVariable name="U" valueReference="0" causality="output" variability="continuous"
-        initial="exact"><Real unit="N" start="0"/></ScalarVariable>
-    <ScalarVariable name="measured_acceleration_3" valueReference="1" causality="input"
-        variability="continuous"><Real unit="m/s2" start="0"/></ScalarVariable>
-    <ScalarVariable name="enabled" valueReference="2" causality="parameter" variability="fixed">
-        <Boolean start="true"/></ScalarVariable>
-    <ScalarVariable name="count" valueReference="3" causality="parameter" variability="fixed">
-        <Integer start="1"/></ScalarVariable>
-  </ModelVariables>
-  <ModelStructure><Outputs><Unknown index="1"/></Outputs></ModelStructure>
-</fmiModelDescription>
-"""
 
 
 @pytest.mark.parametrize("args, text", [
@@ -465,9 +456,9 @@ def test_options_a_third_party_controller_cannot_use_are_refused_before_any_work
     """Booleans and Integers of a third party's parameters are checked as the FMI types allow;
     the estimator's options with a controller that leaves the estimator out are refused (they
     were dropped without a word). A model description alone: nothing is loaded."""
-    fmu = tmp_path / "Switched.fmu"
-    with zipfile.ZipFile(fmu, "w") as z:
-        z.writestr("modelDescription.xml", PARAMETERS_DESCRIPTION)
+    fmu = description_only_fmu(tmp_path / "Switched.fmu", [
+        ("U", "output", "Real", "N", 0), ("measured_acceleration_3", "input", "Real", "m/s2", 0),
+        ("enabled", "parameter", "Boolean", None, "true"), ("count", "parameter", "Integer", None, 1)])
     out = tmp_path / "r"
     p = run("run", "--controller", str(fmu), *args, "--duration", "1", "--fmus", str(fmu_dir),
             "--out", str(out), "--quiet")
