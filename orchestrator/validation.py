@@ -278,6 +278,9 @@ def _fault(value, args, ctx):
 
 @check("noise")
 def _noise(value, args, ctx):
+    if args.command == "tune":           # its search and confirmation run an estimator on it
+        finite("--noise", value, "tune's runs assume this sensor noise in their filters: "
+                                 "it must be a number of m/s2 > 0", 0)
     finite("--noise", value, "the sensor-noise RMS must be a number of m/s2 >= 0", 0, strict=False)
 
 
