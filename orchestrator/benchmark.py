@@ -423,7 +423,12 @@ def run_benchmark(records: list[str], intensities: list[float], strategies: list
     third = third_party_sha256(settings)
     stored = out / "sweep.json"
     if stored.exists():
-        was = json.loads(stored.read_text()).get("controller_sha256", {})
+        was = json.loads(stored.read_text()).get("controller_sha256")
+        if third and was is None and any((out / "cases").glob("*.json")):
+            raise BenchmarkError(f"--out {out}: its stored cases ran {', '.join(third)} "
+                                 "without a record of the file's sha256, so a changed file "
+                                 "cannot be told apart; use another --out")
+        was = was or {}
         changed = [c for c in third if c in was and was[c] != third[c]]
         if changed:
             raise BenchmarkError(f"--controller {changed[0]}: the file changed since the cases "
@@ -506,13 +511,11 @@ def _check_controller(settings: Settings, fmus: dict, strategies: list[str]) -> 
     from .controllers import resolve
     from .scenario import (Scenario, check_estimator_options, controller_start_values,
                            system_for, uses_mrsmc)
+    cases = []
     for s in strategies:
         strategy, controller = strategy_controller(s, settings)
         wiring = resolve(controller, fmus)
-        check_estimator_options(Scenario(record=None, sets={k: dict(v) for k, v in
-                                                            settings.sets.items()},
-                                         observer=settings.observer,
-                                         noise_rms=settings.noise_rms), wiring, [strategy])
+        cases.append((strategy, None if uses_mrsmc(wiring) else wiring))
         if uses_mrsmc(wiring):
             continue
         system_for(strategy, controller=wiring)         # amd-oracle needs the MRSMC
@@ -521,6 +524,11 @@ def _check_controller(settings: Settings, fmus: dict, strategies: list[str]) -> 
                                          stroke_limit=settings.stroke_limit, step=settings.step,
                                          sets={k: dict(v) for k, v in settings.sets.items()},
                                          controller=controller), wiring)
+    # the estimator's options and noise, over the whole sweep (one strategy may run it)
+    check_estimator_options(Scenario(record=None, sets={k: dict(v) for k, v in
+                                                        settings.sets.items()},
+                                     observer=settings.observer,
+                                     noise_rms=settings.noise_rms), cases)
 
 
 # ------------------------------------------------------------------ the table

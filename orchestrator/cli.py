@@ -178,7 +178,7 @@ def export_bindings(args, fmus: dict) -> dict[str, dict]:
     wiring = None if args.controller == "mrsmc" else resolve(args.controller, fmus)
     check_estimator_options(Scenario(record=None, sets=parse_sets(args.set),
                                      observer=args.observer, noise_rms=args.noise),
-                            wiring, ["amd"])
+                            [("amd", wiring)])
 
     def values(**kw):
         sc = Scenario(record=None, controller=args.controller, **kw)
@@ -320,6 +320,11 @@ def cmd_benchmark(args) -> int:
                         force_limit=args.force_limit, stroke_limit=args.stroke_limit,
                         sets=parse_sets(args.set), controller=args.controller)
     _check_benchmark_sets(args, settings)
+    from .controllers import CONTROLLERS
+    if not args.noise > 0 and "amd" in strategies and any(
+            c in CONTROLLERS and CONTROLLERS[c].estimator for c in settings.controllers):
+        raise ValueError(f"--noise {args.noise:g}: the estimator of the amd strategy assumes "
+                         "this sensor noise and needs it > 0 (m/s2)")     # before any build
     out = Path(args.out)
     summary = run_benchmark(records, intensities, strategies, settings, out, Path(args.fmus),
                             workers=args.workers, scheduler=args.scheduler,

@@ -74,6 +74,8 @@ class ControllerSpec:
     step_parameter: str | None = None           # FMU parameter set to the scenario's step
     oracle: bool = False                        # the amd-oracle strategy applies
     label: str = ""                             # its name in tables and figures
+    estimator: bool = True                      # its FMU takes estimator outputs (tested
+                                                # against the built FMU's wiring)
     tune: str | None = None                     # "module:function" of its tune command
     tune_summary: str = ""                      # what that search does, for --help
 

@@ -316,25 +316,27 @@ def controller_start_values(scenario: Scenario, wiring) -> dict:
     return {**out, **sets}
 
 
-def check_estimator_options(scenario: Scenario, wiring, strategies) -> None:
-    """Before any work: the estimator's options only where the estimator runs (a controller
-    that takes none of its outputs leaves it out), and a sensor noise it can assume (> 0)."""
-    runs = [s for s in strategies if STRATEGIES.get(s) == "amd"]
-    if not runs:
+def check_estimator_options(scenario: Scenario, cases) -> None:
+    """Before any work: the estimator's options only if an estimator runs in one of ``cases``
+    ((strategy, wiring) pairs; a controller that takes none of its outputs leaves it out),
+    and a sensor noise it can assume (> 0) if one does."""
+    active = [(s, w) for s, w in cases if STRATEGIES.get(s) == "amd"]
+    if not active:
         return
-    if wiring is not None and not wiring.needs_estimator:
+    runs = [s for s, w in active
+            if "estimator" in {i for i, _ in system_for(s, controller=w).instances}]
+    if not runs:
+        why = (f"controller {active[0][1].label} takes none of the estimator's outputs"
+               if active[0][1] is not None else f"strategy {active[0][0]} has none")
         if scenario.sets.get("estimator"):
             name = next(iter(scenario.sets["estimator"]))
-            raise SystemStructureError(
-                f"--set estimator.{name}: controller {wiring.label} takes none of the "
-                "estimator's outputs, so no estimator runs")
+            raise SystemStructureError(f"--set estimator.{name}: {why}, so no estimator runs")
         if scenario.observer != "modified":
-            raise SystemStructureError(
-                f"--observer {scenario.observer}: controller {wiring.label} takes none of the "
-                "estimator's outputs, so no estimator runs")
+            raise SystemStructureError(f"--observer {scenario.observer}: {why}, so no "
+                                       "estimator runs")
     elif not scenario.noise_rms > 0:
         raise SystemStructureError(
-            f"--noise {scenario.noise_rms:g}: the estimator of the amd strategy assumes this "
+            f"--noise {scenario.noise_rms:g}: the estimator of strategy {runs[0]} assumes this "
             "sensor noise and needs it > 0 (m/s2)")
 
 
@@ -472,7 +474,7 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path,
         for s in strategies:
             system_for(s, controller=wiring)           # refuses amd-oracle before any run
         controller_start_values(scenario, wiring)      # refuses bad gains and limits
-    check_estimator_options(scenario, wiring, strategies)
+    check_estimator_options(scenario, [(s, wiring) for s in strategies])
     out_dir.mkdir(parents=True, exist_ok=True)
     a_g = scenario.ground_acceleration()
     summary = plant_summary(fmus["plant"], scenario.sets.get("plant", {}))

@@ -281,6 +281,17 @@ def _noise(value, args, ctx):
     if args.command == "tune":           # its search and confirmation run an estimator on it
         finite("--noise", value, "tune's runs assume this sensor noise in their filters: "
                                  "it must be a number of m/s2 > 0", 0)
+    from .controllers import CONTROLLERS
+    spec = CONTROLLERS.get(getattr(args, "controller", None) or "mrsmc")
+    if (args.command in ("run", "export-ssp") and spec is not None and spec.estimator
+            and value is not None and not value > 0):
+        from .scenario import system_for
+        runs = [s for s in (ctx.strategies or ["amd"]) if "estimator" in
+                {i for i, _ in system_for(s).instances}] if spec.name == "mrsmc" else [
+                s for s in (ctx.strategies or ["amd"]) if s == "amd"]
+        if runs:                          # a shipped controller's estimator: known before any build
+            raise UsageError("--noise", value, f"the estimator of strategy {runs[0]} assumes "
+                                               "this sensor noise and needs it > 0 (m/s2)")
     finite("--noise", value, "the sensor-noise RMS must be a number of m/s2 >= 0", 0, strict=False)
 
 
@@ -481,8 +492,8 @@ def check_set_values(args, ctx) -> None:
                 continue
             limits = {k: getattr(args, k) for k in ("force_limit", "stroke_limit")
                       if getattr(args, k, None)}
-            if spec.noise_parameter and getattr(args, "noise", None) is not None:
-                limits[spec.noise_parameter] = args.noise
+            if spec.noise_parameter and (getattr(args, "noise", None) or 0) > 0:
+                limits[spec.noise_parameter] = args.noise     # (0 is --noise's own error)
             if spec.step_parameter and getattr(args, "step", None):
                 limits[spec.step_parameter] = args.step
             request[inst] = {"fmu": spec.fmu, "sets": values,

@@ -348,7 +348,7 @@ def test_the_benchmark_runs_a_third_party_controller_and_names_it(tmp_path, fmu_
             f"sha256 {digest}), no force or stroke limit") in md
 
 
-def test_every_registry_entry_names_what_exists():
+def test_every_registry_entry_names_what_exists(fmu_dir):
     """The registry is the one place that knows the shipped controllers: its core class is in
     amdcosim_physics, its FMU source file is in fmus/, its tune command (if any) is a function
     of the orchestrator, and its gain sets are parameters of its core's design."""
@@ -363,6 +363,11 @@ def test_every_registry_entry_names_what_exists():
             module, function = spec.tune.split(":")
             assert callable(getattr(importlib.import_module(f"amd_cosim.{module}"), function))
     assert {n for n, s in CONTROLLERS.items() if s.tune} == {"mrsmc", "lqg"}
+    # ``estimator`` (checked before any FMU is built) is what the built FMU's wiring says
+    fmus = {k: fmu_dir / f"{k}.fmu" for k in ("plant", "estimator", "controller", "lqg",
+                                               "ground_motion")}
+    for name, spec in CONTROLLERS.items():
+        assert resolve(name, fmus).needs_estimator == spec.estimator, name
 
 
 @pytest.mark.parametrize("controller, item, text", [
@@ -470,15 +475,38 @@ def test_options_a_third_party_controller_cannot_use_are_refused_before_any_work
 def test_a_noise_the_estimator_cannot_assume_is_refused_before_any_work(tmp_path, fmu_dir,
                                                                         third_party):
     out = tmp_path / "r"
-    p = run("run", "--noise", "0", "--duration", "0.2", "--fmus", str(fmu_dir), "--out", str(out),
+    empty = tmp_path / "no_fmus"                  # refused before any FMU is built, too
+    p = run("run", "--noise", "0", "--duration", "0.2", "--fmus", str(empty), "--out", str(out),
             "--quiet")
-    assert p.returncode == 2 and "--noise 0: the estimator of the amd strategy assumes" in p.stderr
+    assert p.returncode == 2 and "--noise 0.0: the estimator of strategy amd assumes" in p.stderr
     assert not list(tmp_path.iterdir())
+    # amd-oracle (true states) and the passive strategies run no estimator: noise 0 is fine
+    p = run("run", "--noise", "0", "--strategies", "none,amd-oracle", "--duration", "0.2",
+            "--fmus", str(fmu_dir), "--out", str(out), "--quiet", "--no-figures")
+    assert p.returncode == 0, p.stderr
+    out = tmp_path / "r2"
     # a controller without the estimator runs on noise-free accelerometers
     p = run("run", "--noise", "0", "--controller", str(third_party["acceleration"]),
             "--strategies", "amd", "--duration", "0.2", "--fmus", str(fmu_dir), "--out", str(out),
             "--quiet", "--no-figures")
     assert p.returncode == 0, p.stderr
+
+
+def test_a_sweep_with_an_estimator_in_one_strategy_takes_its_options(tmp_path, fmu_dir,
+                                                                     third_party):
+    """``--controller ACC.fmu,mrsmc``: the third party leaves the estimator out, the MRSMC's
+    strategy runs it, so the estimator's options are the sweep's (refused only if no strategy
+    runs an estimator)."""
+    from amd_cosim.benchmark import BenchmarkError, Settings, run_benchmark
+    from amd_cosim.fmi_host import SystemStructureError
+    acc = str(third_party["acceleration"])
+    run_benchmark(["p695-ff:RSN953:a"], [1.0], ["none", "amd"],
+                  Settings(duration=0.2, controller=f"{acc},mrsmc", observer="acceleration"),
+                  tmp_path / "b", fmu_dir, workers=1, progress=False, figures=False)
+    with pytest.raises(SystemStructureError, match="takes none of the estimator's outputs"):
+        run_benchmark(["p695-ff:RSN953:a"], [1.0], ["none", "amd"],
+                      Settings(duration=0.2, controller=acc, observer="acceleration"),
+                      tmp_path / "c", fmu_dir, workers=1, progress=False, figures=False)
 
 
 def test_benchmark_checks_its_set_as_run_does(tmp_path, fmu_dir):
