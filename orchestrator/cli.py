@@ -320,11 +320,11 @@ def cmd_benchmark(args) -> int:
                         force_limit=args.force_limit, stroke_limit=args.stroke_limit,
                         sets=parse_sets(args.set), controller=args.controller)
     _check_benchmark_sets(args, settings)
-    from .controllers import CONTROLLERS
-    if not args.noise > 0 and "amd" in strategies and any(
-            c in CONTROLLERS and CONTROLLERS[c].estimator for c in settings.controllers):
-        raise ValueError(f"--noise {args.noise:g}: the estimator of the amd strategy assumes "
-                         "this sensor noise and needs it > 0 (m/s2)")     # before any build
+    if not args.noise > 0:                    # a shipped controller's estimator: before any build
+        from .scenario import estimator_strategies, noise_refusal
+        runs = [s for c in settings.controllers for s in (estimator_strategies(c, strategies) or [])]
+        if runs:
+            raise ValueError(noise_refusal(args.noise, runs[0]))
     out = Path(args.out)
     summary = run_benchmark(records, intensities, strategies, settings, out, Path(args.fmus),
                             workers=args.workers, scheduler=args.scheduler,

@@ -316,6 +316,26 @@ def controller_start_values(scenario: Scenario, wiring) -> dict:
     return {**out, **sets}
 
 
+def estimator_strategies(controller: str, strategies) -> list[str] | None:
+    """Of ``strategies``, those whose system runs the estimator with a shipped controller
+    (known before any FMU is built: ``ControllerSpec.estimator``); None for a third-party
+    FMU, whose model description decides (:func:`check_estimator_options`)."""
+    from .controllers import CONTROLLERS
+    spec = CONTROLLERS.get(controller)
+    if spec is None:
+        return None
+    if spec.name != "mrsmc":               # its only active strategy is amd (no oracle)
+        return [s for s in strategies if s == "amd"] if spec.estimator else []
+    return [s for s in strategies if STRATEGIES.get(s) == "amd"
+            and "estimator" in {i for i, _ in system_for(s).instances}]
+
+
+def noise_refusal(noise: float, strategy: str) -> str:
+    """Why --noise is refused where an estimator runs (one wording for every check)."""
+    return (f"--noise {noise:g}: the estimator of strategy {strategy} assumes this sensor "
+            "noise and needs it > 0 (m/s2)")
+
+
 def check_estimator_options(scenario: Scenario, cases) -> None:
     """Before any work: the estimator's options only if an estimator runs in one of ``cases``
     ((strategy, wiring) pairs; a controller that takes none of its outputs leaves it out),
@@ -335,9 +355,7 @@ def check_estimator_options(scenario: Scenario, cases) -> None:
             raise SystemStructureError(f"--observer {scenario.observer}: {why}, so no "
                                        "estimator runs")
     elif not scenario.noise_rms > 0:
-        raise SystemStructureError(
-            f"--noise {scenario.noise_rms:g}: the estimator of strategy {runs[0]} assumes this "
-            "sensor noise and needs it > 0 (m/s2)")
+        raise SystemStructureError(noise_refusal(scenario.noise_rms, runs[0]))
 
 
 def uses_mrsmc(wiring) -> bool:

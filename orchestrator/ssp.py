@@ -63,52 +63,53 @@ class SystemDescription:
         raise SystemStructureError(f"system {self.name}: no component {name!r}")
 
 
-def with_bindings(ssd_text: bytes, bindings: dict[str, dict], fmus: dict[str, Path]) -> bytes:
-    """``ssd_text`` with more parameter values bound: ``{component: {name: value}}``.
+def _bind_parameters(comp: ET.Element, values: dict, variables: dict) -> None:
+    """Bind ``values`` in the component's ParameterSet (created if it has none), each typed
+    as its FMU variable (``variables``: ``controllers.ports``), replacing a binding of the
+    same name: a ``--set`` string becomes the Real, Integer, Boolean or String declared."""
+    tag = lambda t, ns="ssd": f"{{{NS[ns]}}}{t}"
+    plist = comp.find("ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/"
+                      "ssv:ParameterSet/ssv:Parameters", NS)
+    if plist is None:
+        b = ET.SubElement(ET.SubElement(comp, tag("ParameterBindings")), tag("ParameterBinding"))
+        pset = ET.SubElement(ET.SubElement(b, tag("ParameterValues")), tag("ParameterSet", "ssv"),
+                             version="1.0", name=comp.get("name"))
+        plist = ET.SubElement(pset, tag("Parameters", "ssv"))
+    existing = {el.get("name"): el for el in plist.findall("ssv:Parameter", NS)}
+    for name, value in values.items():
+        if name not in variables:
+            raise SystemStructureError(f"{comp.get('name')}.{name}: no such variable in "
+                                       f"{comp.get('source')}")
+        kind = variables[name].type
+        if kind == "Boolean":
+            text = "true" if str(value).lower() in ("1", "true", "yes") else "false"
+        elif kind == "Integer":
+            text = str(int(float(value)))
+        elif kind == "Real":
+            text = repr(float(value))
+        else:
+            text = str(value)
+        el = existing.get(name)
+        if el is None:
+            el = ET.SubElement(plist, tag("Parameter", "ssv"), name=name)
+        for child in list(el):
+            el.remove(child)
+        ET.SubElement(el, tag(kind, "ssv"), value=text)
 
-    A value replaces the component's binding of the same name or is added to its
-    ParameterSet (created if it has none); its SSV type is the FMU variable's (read from
-    the component's FMU), so a ``--set`` string becomes the Real, Integer, Boolean or
-    String the FMU declares. Components not in the system are skipped.
-    """
+
+def with_bindings(ssd_text: bytes, bindings: dict[str, dict], fmus: dict[str, Path]) -> bytes:
+    """``ssd_text`` with more parameter values bound: ``{component: {name: value}}``
+    (:func:`_bind_parameters`, typed by the component's FMU). Components not in the
+    system are skipped."""
     from .controllers import ports
     for prefix, uri in NS.items():
         if prefix != "amd":
             ET.register_namespace(prefix, uri)
     root = ET.fromstring(ssd_text)
-    tag = lambda t, ns="ssd": f"{{{NS[ns]}}}{t}"
     for comp in root.find("ssd:System", NS).find("ssd:Elements", NS).findall("ssd:Component", NS):
         values = bindings.get(comp.get("name"))
-        if not values:
-            continue
-        variables = ports(fmus[Path(comp.get("source")).stem])
-        plist = comp.find("ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/"
-                          "ssv:ParameterSet/ssv:Parameters", NS)
-        if plist is None:
-            b = ET.SubElement(ET.SubElement(comp, tag("ParameterBindings")), tag("ParameterBinding"))
-            pset = ET.SubElement(ET.SubElement(b, tag("ParameterValues")), tag("ParameterSet", "ssv"),
-                                 version="1.0", name=comp.get("name"))
-            plist = ET.SubElement(pset, tag("Parameters", "ssv"))
-        existing = {el.get("name"): el for el in plist.findall("ssv:Parameter", NS)}
-        for name, value in values.items():
-            if name not in variables:
-                raise SystemStructureError(f"{comp.get('name')}.{name}: no such variable in "
-                                           f"{comp.get('source')}")
-            kind = variables[name].type
-            if kind == "Boolean":
-                text = "true" if str(value).lower() in ("1", "true", "yes") else "false"
-            elif kind == "Integer":
-                text = str(int(float(value)))
-            elif kind == "Real":
-                text = repr(float(value))
-            else:
-                text = str(value)
-            el = existing.get(name)
-            if el is None:
-                el = ET.SubElement(plist, tag("Parameter", "ssv"), name=name)
-            for child in list(el):
-                el.remove(child)
-            ET.SubElement(el, tag(kind, "ssv"), value=text)
+        if values:
+            _bind_parameters(comp, values, ports(fmus[Path(comp.get("source")).stem]))
     return ET.tostring(root, encoding="utf-8", xml_declaration=True)
 
 
@@ -237,16 +238,7 @@ def with_controller(ssd_text: bytes, wiring, parameters: dict) -> bytes:
         if p.unit:
             typ.set("unit", p.unit)
     if parameters:
-        tag = lambda t, ns="ssd": f"{{{NS[ns]}}}{t}"
-        b = ET.SubElement(ET.SubElement(ctrl, tag("ParameterBindings")), tag("ParameterBinding"))
-        pset = ET.SubElement(ET.SubElement(b, tag("ParameterValues")), tag("ParameterSet", "ssv"),
-                             version="1.0", name="controller")
-        plist = ET.SubElement(pset, tag("Parameters", "ssv"))
-        for name, value in parameters.items():
-            kind = {bool: "Boolean", int: "Integer", str: "String"}.get(type(value), "Real")
-            text = str(value).lower() if kind == "Boolean" else str(value)
-            ET.SubElement(ET.SubElement(plist, tag("Parameter", "ssv"), name=name),
-                          tag(kind, "ssv"), value=text)
+        _bind_parameters(ctrl, parameters, mine)
     dropped = set() if wiring.needs_estimator else {"estimator"}
     for name in dropped:
         elements.remove(comps[name])

@@ -281,17 +281,12 @@ def _noise(value, args, ctx):
     if args.command == "tune":           # its search and confirmation run an estimator on it
         finite("--noise", value, "tune's runs assume this sensor noise in their filters: "
                                  "it must be a number of m/s2 > 0", 0)
-    from .controllers import CONTROLLERS
-    spec = CONTROLLERS.get(getattr(args, "controller", None) or "mrsmc")
-    if (args.command in ("run", "export-ssp") and spec is not None and spec.estimator
-            and value is not None and not value > 0):
-        from .scenario import system_for
-        runs = [s for s in (ctx.strategies or ["amd"]) if "estimator" in
-                {i for i, _ in system_for(s).instances}] if spec.name == "mrsmc" else [
-                s for s in (ctx.strategies or ["amd"]) if s == "amd"]
+    if args.command in ("run", "export-ssp") and value is not None and not value > 0:
+        from .scenario import estimator_strategies, noise_refusal
+        runs = estimator_strategies(getattr(args, "controller", None) or "mrsmc",
+                                    ctx.strategies or ["amd"])
         if runs:                          # a shipped controller's estimator: known before any build
-            raise UsageError("--noise", value, f"the estimator of strategy {runs[0]} assumes "
-                                               "this sensor noise and needs it > 0 (m/s2)")
+            raise UsageError("--noise", value, noise_refusal(value, runs[0]).split(": ", 1)[1])
     finite("--noise", value, "the sensor-noise RMS must be a number of m/s2 >= 0", 0, strict=False)
 
 
@@ -531,14 +526,7 @@ def _check_third_party_sets(path: str, values: dict, ctx) -> None:
         wants = {"Real": "a finite number", "Integer": "a whole number in [-2^31, 2^31)",
                  "Boolean": "true or false (1, 0, yes, no)"}.get(kind)
         try:
-            if kind in ("Real", "Integer"):
-                f = float(text)
-                if not math.isfinite(f) or (kind == "Integer" and (f != int(f) or
-                                                                   not -2**31 <= f < 2**31)):
-                    raise ValueError
-            elif kind == "Boolean" and str(text).strip().lower() not in (
-                    "1", "0", "true", "false", "yes", "no"):
-                raise ValueError
+            parse_as(kind, text)
         except ValueError:
             raise UsageError("--set", item, f"controller.{name} takes {wants}") from None
 
@@ -581,24 +569,31 @@ def _load_slave_class(name: str):
                 and issubclass(v, fmi.AmdSlave) and v is not fmi.AmdSlave), fmi
 
 
-def _parse(var, text: str):
-    from pythonfmu.variables import Boolean, Integer, Real
-    if isinstance(var, Real):
+def parse_as(kind: str, text: str):
+    """A --set text as an FMI 2.0 value of type ``kind`` (Real, Integer, Boolean, String)."""
+    if kind == "Real":
         v = float(text)
         if not math.isfinite(v):
             raise ValueError("not a finite number")
         return v
-    if isinstance(var, Integer):
+    if kind == "Integer":
         f = float(text)
         if f != int(f):
             raise ValueError("not a whole number")
+        if not -2**31 <= f < 2**31:
+            raise ValueError("beyond the 32-bit range of an FMI Integer")
         return int(f)
-    if isinstance(var, Boolean):
+    if kind == "Boolean":
         t = str(text).strip().lower()
         if t not in ("1", "0", "true", "false", "yes", "no"):
             raise ValueError("expected true or false")
         return t in ("1", "true", "yes")
     return str(text)
+
+
+def _parse(var, text: str):
+    """A --set text for a pythonfmu variable (its class names the FMI type)."""
+    return parse_as(type(var).__name__, text)
 
 
 def _type_name(var) -> str:
