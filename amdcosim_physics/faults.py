@@ -1,23 +1,40 @@
-"""Fault injection: the sensor and actuator faults a reliability engineer tests.
+"""Fault injection: the sensor, load-cell and actuator faults a reliability engineer tests.
 
-The plant FMU applies these to what leaves it (the measured accelerations)
-and to what enters it (the actuator command U, before any actuator model),
-never to the structure's true response. Every fault is off by default.
+The plant FMU applies these to what leaves it (the measured accelerations and
+the load cell's reading of the actuator force) and to what enters it (the
+actuator command U, before any actuator model), never to the structure's true
+response. Every fault is off by default.
 
 Sensors are the four accelerometers of the plant: ``sensor1..sensor3`` on
-floors 1-3 and ``sensor4`` on the damper mass. Per sensor, over a time window
-[start, end) (end 0: to the end of the run), with a_true the noisy measured
-value the sensor would give without a fault:
+floors 1-3 and ``sensor4`` on the damper mass; ``loadcell`` is the actuator's
+load cell (the plant's ``actuator_force`` output, N). Per reading, over a
+time window [start, end) (end 0: to the end of the run), with a_true the value
+the sensor would give without a fault (the noisy measured acceleration, or
+the force that acted):
 
-* ``stuck=V``   the output is V (m/s2), whatever the motion;
-* ``bias=V``    a_true + V (m/s2);
-* ``drift=V``   a_true + V (t - start) (m/s2 per s);
-* ``gain=V``    (1 + V) a_true (a calibration error, V a fraction);
-* ``noise=V``   a_true + V n_k, n_k standard normal (extra noise, m/s2 RMS);
-* ``dropout``   NaN (no reading).
+* ``stuck=V``     the output is V (m/s2; N for the load cell), whatever the motion;
+* ``bias=V``      a_true + V (m/s2; N);
+* ``drift=V``     a_true + V (t - start) (m/s2 per s; N per s);
+* ``gain=V``      (1 + V) a_true (a calibration error, V a fraction in [-100, 100]:
+  ``gain=-1`` reads 0, ``gain=-2`` is a reversed sensor, -a_true);
+* ``noise=V``     a_true + V n_k, n_k standard normal (extra noise, m/s2 RMS; N RMS);
+* ``spike=S``     a_true + S s_k: at each step, with probability ``spike_rate`` x
+  step, an outlier of size S (m/s2; N) and random sign (s_k = +-1, else 0);
+  ``spike_rate=HZ`` (expected spikes per second, > 0) is required with it;
+* ``saturate=R``  the reading (after every other fault) clipped to [-R, R] (R > 0,
+  m/s2; N): a sensor at the end of its range;
+* ``dropout``     NaN (no reading).
 
-Stuck and dropout replace the value; bias, drift, gain and noise combine as
-(1 + gain) a_true + bias + drift (t - start) + noise n_k.
+Stuck and dropout replace the value; bias, drift, gain, noise and spikes
+combine as (1 + gain) a_true + bias + drift (t - start) + noise n_k + spike s_k;
+saturation then clips whatever the sensor outputs (a stuck value included;
+a dropout stays NaN). The extra noise of the accelerometers comes from one
+generator seeded with the plant's ``noise_seed``; the load cell's extra noise
+and each reading's spikes have generators of their own, seeded with
+``noise_seed`` and the reading's index, so that a run is reproducible, the
+spikes of one sensor do not depend on the faults of another, and the FMU
+state (which holds the generators) restores them bit for bit. A load-cell
+fault changes only the reported force, never the force on the structure.
 
 The actuator (``actuator``), over its window:
 
@@ -28,8 +45,9 @@ The actuator (``actuator``), over its window:
 The command-line syntax, parsed by :func:`parse_fault` (one parser, used by
 ``amd-cosim run --fault``): ``TARGET:KIND[=VALUE][,KIND[=VALUE]...][@START[-END]]``,
 times in seconds with an optional ``s``. Examples: ``sensor3:bias=0.5@5s``,
-``sensor3:stuck=0@5s``, ``sensor2:dropout@5-6s``, ``actuator:loss=1@5s``,
-``actuator:delay=0.05``.
+``sensor3:stuck=0@5s``, ``sensor2:dropout@5-6s``, ``sensor3:gain=-2@5s``,
+``sensor1:saturate=3``, ``sensor2:spike=5,spike_rate=2@1s``,
+``loadcell:bias=2e5@5s``, ``actuator:loss=1@5s``, ``actuator:delay=0.05``.
 """
 from __future__ import annotations
 
@@ -43,21 +61,40 @@ from .parameters import ParameterError
 
 N_SENSORS = 4
 SENSOR_LABELS = ("floor 1", "floor 2", "floor 3", "damper mass")
-#: fault-flag bits: sensor i (1..4) -> 1 << (i - 1); the actuator -> 16
+#: fault-flag bits: sensor i (1..4) -> 1 << (i - 1); the actuator -> 16; the load cell -> 32
 ACTUATOR_BIT = 16
+LOADCELL_BIT = 32
+#: the readings a fault can corrupt, by index: the four accelerometers, then the load cell
+READINGS = ("sensor1", "sensor2", "sensor3", "sensor4", "loadcell")
+LOADCELL = 4
 
-#: FMU parameter suffix -> (kind, unit, neutral value, description) per sensor
-SENSOR_FIELDS = (
-    ("fault_start", float, "s", 0.0, "start of the fault window"),
-    ("fault_end", float, "s", 0.0, "end of the fault window (0: to the end of the run)"),
-    ("stuck", bool, None, False, "stuck fault: the output is stuck_value"),
-    ("stuck_value", float, "m/s2", 0.0, "value of a stuck sensor"),
-    ("bias", float, "m/s2", 0.0, "bias added to the reading"),
-    ("drift_rate", float, "m/s3", 0.0, "drift added per second since the fault's start"),
-    ("gain_error", float, "1", 0.0, "relative gain error: reading = (1 + gain_error) a"),
-    ("noise_rms", float, "m/s2", 0.0, "RMS of extra Gaussian noise on the reading"),
-    ("dropout", bool, None, False, "dropout: the reading is NaN"),
-)
+
+def _reading_fields(unit: str, drift_unit: str, what: str, symbol: str):
+    """FMU parameter suffix -> (kind, unit, neutral value, description) of one reading."""
+    return (
+        ("fault_start", float, "s", 0.0, "start of the fault window"),
+        ("fault_end", float, "s", 0.0, "end of the fault window (0: to the end of the run)"),
+        ("stuck", bool, None, False, "stuck fault: the output is stuck_value"),
+        ("stuck_value", float, unit, 0.0, f"value of a stuck {what}"),
+        ("bias", float, unit, 0.0, "bias added to the reading"),
+        ("drift_rate", float, drift_unit, 0.0, "drift added per second since the fault's start"),
+        ("gain_error", float, "1", 0.0,
+         f"relative gain error: reading = (1 + gain_error) {symbol} (-2: reversed)"),
+        ("noise_rms", float, unit, 0.0, "RMS of extra Gaussian noise on the reading"),
+        ("dropout", bool, None, False, "dropout: the reading is NaN"),
+        ("saturation", float, unit, 0.0,
+         "the reading is clipped to [-saturation, saturation] (0: no saturation)"),
+        ("spike_size", float, unit, 0.0,
+         "size of the spikes (outliers of random sign) added to the reading (0: none)"),
+        ("spike_rate", float, "1/s", 0.0,
+         "expected spikes per second (a spike at a step with probability spike_rate x step)"),
+    )
+
+
+#: FMU parameter suffix -> (kind, unit, neutral value, description) per accelerometer
+SENSOR_FIELDS = _reading_fields("m/s2", "m/s3", "sensor", "a")
+#: the same for the load cell (the plant's actuator_force output), in N
+LOADCELL_FIELDS = _reading_fields("N", "N/s", "load cell", "F")
 ACTUATOR_FIELDS = (
     ("fault_start", float, "s", 0.0, "start of the actuator fault window"),
     ("fault_end", float, "s", 0.0, "end of the actuator fault window (0: to the end)"),
@@ -66,29 +103,35 @@ ACTUATOR_FIELDS = (
     ("stuck_force", float, "N", 0.0, "force of a stuck actuator"),
     ("fault_delay", float, "s", 0.0, "time delay of the applied force behind the command U"),
 )
-#: admissible ranges of the numeric fault parameters (checked at initialisation)
+#: admissible ranges of the numeric fault parameters of the accelerometers and the
+#: actuator (checked at initialisation)
 FIELD_RANGES = {
     "fault_start": (0.0, 1e6), "fault_end": (0.0, 1e6), "stuck_value": (-1e3, 1e3),
-    "bias": (-1e3, 1e3), "drift_rate": (-1e3, 1e3), "gain_error": (-1.0, 100.0),
-    "noise_rms": (0.0, 1e3), "force_scale": (-10.0, 10.0), "stuck_force": (-1e9, 1e9),
+    "bias": (-1e3, 1e3), "drift_rate": (-1e3, 1e3), "gain_error": (-100.0, 100.0),
+    "noise_rms": (0.0, 1e3), "saturation": (0.0, 1e3), "spike_size": (0.0, 1e3),
+    "spike_rate": (0.0, 1e6), "force_scale": (-10.0, 10.0), "stuck_force": (-1e9, 1e9),
     "fault_delay": (0.0, 10.0),
 }
+#: the load cell's: forces in N (the plant's admissible |U|, 1e9 N), rates in N/s
+LOADCELL_RANGES = {**FIELD_RANGES, "stuck_value": (-1e9, 1e9), "bias": (-1e9, 1e9),
+                   "drift_rate": (-1e9, 1e9), "noise_rms": (0.0, 1e9),
+                   "saturation": (0.0, 1e9), "spike_size": (0.0, 1e9)}
 MAX_DELAY_STEPS = 100_000
 
 
-def _check_range(name: str, value: float, field: str) -> float:
-    lo, hi = FIELD_RANGES[field]
+def _check_range(name: str, value: float, field: str, ranges=FIELD_RANGES) -> float:
+    lo, hi = ranges[field]
     v = float(value)
     if not (math.isfinite(v) and lo <= v <= hi):
         raise ParameterError(f"{name} = {v!r}: must be a finite number in [{lo:g}, {hi:g}]")
     return v
 
 
-def _validate(fault, prefix: str, fields):
+def _validate(fault, prefix: str, fields, ranges=FIELD_RANGES):
     """Every numeric field in its range, and a window that ends after it starts."""
     for name, kind, _, _, _ in fields:
         if kind is float:
-            _check_range(f"{prefix}_{name}", getattr(fault, name), name)
+            _check_range(f"{prefix}_{name}", getattr(fault, name), name, ranges)
     if fault.fault_end and fault.fault_end <= fault.fault_start:
         raise ParameterError(f"{prefix}_fault_end = {fault.fault_end!r}: must be 0 (no end) "
                              f"or after {prefix}_fault_start = {fault.fault_start!r}")
@@ -108,14 +151,36 @@ class SensorFault:
     gain_error: float = 0.0
     noise_rms: float = 0.0
     dropout: bool = False
+    saturation: float = 0.0
+    spike_size: float = 0.0
+    spike_rate: float = 0.0
+
+    _fields = SENSOR_FIELDS
+    _ranges = FIELD_RANGES
 
     @property
     def configured(self) -> bool:
         return bool(self.stuck or self.dropout or self.bias or self.drift_rate
-                    or self.gain_error or self.noise_rms)
+                    or self.gain_error or self.noise_rms or self.saturation or self.spike_size)
 
     def validate(self, prefix: str) -> "SensorFault":
-        return _validate(self, prefix, SENSOR_FIELDS)
+        _validate(self, prefix, self._fields, self._ranges)
+        if (self.spike_size > 0) != (self.spike_rate > 0):
+            raise ParameterError(
+                f"{prefix}_spike_size = {self.spike_size!r}, {prefix}_spike_rate = "
+                f"{self.spike_rate!r}: a spike fault needs both > 0 (the size and the expected "
+                "spikes per second), and neither without the other")
+        return self
+
+
+class LoadCellFault(SensorFault):
+    """The fault of the actuator's load cell (its reading of the applied force, N)."""
+
+    _fields = LOADCELL_FIELDS
+    _ranges = LOADCELL_RANGES
+
+    def validate(self, prefix: str = "loadcell") -> "LoadCellFault":
+        return super().validate(prefix)
 
 
 @dataclass
@@ -141,33 +206,74 @@ def _in_window(t: float, start: float, end: float) -> bool:
     return t >= start and (end <= 0.0 or t < end)
 
 
+class _DrawStream:
+    """The draws of one seeded generator, made :attr:`BLOCK` at a time into a buffer made
+    once (no allocation per step). Standard normal or uniform on [0, 1). Plain data (the
+    generator, the buffer, the position), so the FMU state copies it exactly."""
+
+    BLOCK = 4096
+
+    def __init__(self, entropy, normal: bool):
+        self._rng = np.random.default_rng(entropy)
+        self._normal = normal
+        self._buf = np.empty(self.BLOCK)
+        self._pos = self.BLOCK
+
+    def next(self) -> float:
+        if self._pos >= self.BLOCK:
+            if self._normal:
+                self._rng.standard_normal(out=self._buf)
+            else:
+                self._rng.random(out=self._buf)
+            self._pos = 0
+        v = self._buf[self._pos]
+        self._pos += 1
+        return v
+
+
 class FaultInjector:
     """Applies the configured faults, step by step, without allocating in the loop.
 
-    :meth:`corrupt_measurements` acts on the four measured accelerations at the
-    end of a step (time t + h); :meth:`actuate` on the command U held over
-    [t, t + h]. ``active`` holds the flag bits acting at the last step,
-    ``acted`` their OR over the run.
+    :meth:`corrupt_measurements` acts on the four measured accelerations and
+    :meth:`corrupt_load_cell` on the load cell's reading, both at the end of a
+    step (time t + h); :meth:`actuate` on the command U held over [t, t + h].
+    ``active`` holds the flag bits acting at the last step, ``acted`` their OR
+    over the run.
+
+    Random streams, all seeded with ``seed`` (the plant's ``noise_seed``): the
+    accelerometers' extra noise (one generator for the four), the load cell's
+    extra noise, and one stream of spikes per reading (seeded also with its
+    index, 1-4 the accelerometers, 5 the load cell). A stream draws only while
+    its fault acts.
     """
 
     def __init__(self, sensors: list[SensorFault] | None = None,
-                 actuator: ActuatorFault | None = None, seed: int = 0):
+                 actuator: ActuatorFault | None = None, seed: int = 0,
+                 loadcell: LoadCellFault | None = None):
         self.sensors = list(sensors or [SensorFault() for _ in range(N_SENSORS)])
         if len(self.sensors) != N_SENSORS:
             raise ParameterError(f"expected {N_SENSORS} sensor faults, got {len(self.sensors)}")
         for i, s in enumerate(self.sensors):
             s.validate(f"sensor{i + 1}")
         self.actuator = (actuator or ActuatorFault()).validate()
-        self.enabled = any(s.configured for s in self.sensors) or self.actuator.configured
-        self._rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0xFA17])
+        self.loadcell = (loadcell or LoadCellFault()).validate()
+        readings = self.sensors + [self.loadcell]
+        self.enabled = any(r.configured for r in readings) or self.actuator.configured
+        seed = int(seed) & 0xFFFFFFFF
+        self._rng = np.random.default_rng([seed, 0xFA17])
         self._noise = np.zeros((0, N_SENSORS))
         self._noise_pos = 0
+        self._loadcell_noise = (_DrawStream([seed, 0xFA17, LOADCELL + 1], normal=True)
+                                if self.loadcell.noise_rms else None)
+        self._spikes = [_DrawStream([seed, 0x5B1CE, i + 1], normal=False) if r.spike_size
+                        else None for i, r in enumerate(readings)]
         self._delay_buf: np.ndarray | None = None
         self._delay_pos = 0
         self.active = 0
         self.acted = 0
         self.sensor_active = 0
         self.actuator_active = 0
+        self.loadcell_active = 0
 
     def _next_noise(self) -> np.ndarray:
         if self._noise_pos >= len(self._noise):
@@ -177,8 +283,43 @@ class FaultInjector:
         self._noise_pos += 1
         return n
 
-    def corrupt_measurements(self, t: float, acc: np.ndarray) -> int:
-        """Apply the sensor faults acting at time ``t`` to ``acc`` (4,) in place."""
+    def _spike(self, i: int, f: SensorFault, dt: float) -> float:
+        """+-spike_size with probability spike_rate dt (each sign half of it), else 0."""
+        p = f.spike_rate * dt
+        if not 0.0 < p <= 1.0:
+            raise ParameterError(
+                f"{READINGS[i]}_spike_rate = {f.spike_rate!r}: at most one spike a step, "
+                f"spike_rate x step ({dt!r} s) = {p!r} must be in (0, 1]")
+        u = self._spikes[i].next()
+        if u >= p:
+            return 0.0
+        return f.spike_size if u < 0.5 * p else -f.spike_size
+
+    def _reading(self, i: int, f: SensorFault, t: float, dt: float, v: float,
+                 noise: float) -> float:
+        """Reading ``i`` under its fault ``f`` at time ``t`` in the window: ``v`` the value
+        without the fault, ``noise`` a standard normal draw (used with noise_rms)."""
+        if f.dropout:
+            return math.nan
+        if f.stuck:
+            v = f.stuck_value
+        else:
+            v = (1.0 + f.gain_error) * v + f.bias + f.drift_rate * (t - f.fault_start)
+            if f.noise_rms:
+                v += f.noise_rms * noise
+            if f.spike_size:
+                v += self._spike(i, f, dt)
+        if f.saturation:
+            v = min(max(v, -f.saturation), f.saturation)
+        return v
+
+    def _update_flags(self) -> None:
+        self.active = self.sensor_active | self.actuator_active | self.loadcell_active
+        self.acted |= self.active
+
+    def corrupt_measurements(self, t: float, acc: np.ndarray, dt: float = 0.0) -> int:
+        """Apply the sensor faults acting at time ``t`` to ``acc`` (4,) in place; ``dt``
+        the step (s), needed by a spike fault (probability spike_rate dt per step)."""
         flags = 0
         noise = None
         for i in range(N_SENSORS):
@@ -186,21 +327,30 @@ class FaultInjector:
             if not f.configured or not _in_window(t, f.fault_start, f.fault_end):
                 continue
             flags |= 1 << i
-            if f.dropout:
-                acc[i] = math.nan
-            elif f.stuck:
-                acc[i] = f.stuck_value
-            else:
-                v = (1.0 + f.gain_error) * acc[i] + f.bias + f.drift_rate * (t - f.fault_start)
-                if f.noise_rms:
-                    if noise is None:
-                        noise = self._next_noise()
-                    v += f.noise_rms * noise[i]
-                acc[i] = v
+            n = 0.0
+            if f.noise_rms and not (f.dropout or f.stuck):
+                if noise is None:
+                    noise = self._next_noise()
+                n = noise[i]
+            acc[i] = self._reading(i, f, t, dt, acc[i], n)
         self.sensor_active = flags
-        self.active = flags | self.actuator_active
-        self.acted |= self.active
+        self._update_flags()
         return flags
+
+    def corrupt_load_cell(self, t: float, force: float, dt: float = 0.0) -> float:
+        """The load cell's reading at time ``t`` of the applied ``force`` (N); ``dt`` as for
+        :meth:`corrupt_measurements`. The force on the structure is not touched."""
+        f = self.loadcell
+        if not f.configured or not _in_window(t, f.fault_start, f.fault_end):
+            self.loadcell_active = 0
+            self._update_flags()
+            return force
+        n = (self._loadcell_noise.next() if f.noise_rms and not (f.dropout or f.stuck)
+             else 0.0)
+        out = self._reading(LOADCELL, f, t, dt, force, n)
+        self.loadcell_active = LOADCELL_BIT
+        self._update_flags()
+        return out
 
     def actuate(self, t: float, U: float, dt: float) -> float:
         """The force applied over [t, t + dt] for the command ``U``."""
@@ -233,12 +383,18 @@ class FaultInjector:
 
 
 # -- the command-line syntax ------------------------------------------------------
+#: kind -> (field, takes a value); the load cell's kinds are the accelerometers'
 _SENSOR_KINDS = {"stuck": ("stuck_value", True), "bias": ("bias", True),
                  "drift": ("drift_rate", True), "gain": ("gain_error", True),
-                 "noise": ("noise_rms", True), "dropout": (None, False)}
+                 "noise": ("noise_rms", True), "dropout": (None, False),
+                 "saturate": ("saturation", True), "spike": ("spike_size", True),
+                 "spike_rate": ("spike_rate", True)}
 _ACTUATOR_KINDS = {"scale": ("force_scale", True), "loss": ("force_scale", True),
                    "stuck": ("stuck_force", True), "delay": ("fault_delay", True)}
-_TARGETS = "sensor1, sensor2, sensor3 (floors), sensor4 (damper mass), actuator"
+#: kinds whose value must be > 0 (0 would mean no fault), with the unit of the value
+_POSITIVE = {"saturate": ("m/s2", "N"), "spike": ("m/s2", "N"), "spike_rate": ("Hz", "Hz")}
+_TARGETS = ("sensor1, sensor2, sensor3 (floors), sensor4 (damper mass), loadcell (the "
+            "actuator's load cell), actuator")
 _TIME = r"([0-9.eE+-]+?)\s*s?"
 
 
@@ -267,8 +423,11 @@ def parse_fault(spec: str) -> dict[str, object]:
     window = None
     if "@" in rest:
         rest, window = (s.strip() for s in rest.rsplit("@", 1))
+    ranges = FIELD_RANGES
     if target == "actuator":
         prefix, kinds = "actuator", _ACTUATOR_KINDS
+    elif target == "loadcell":
+        prefix, kinds, ranges = "loadcell", _SENSOR_KINDS, LOADCELL_RANGES
     elif re.fullmatch(r"sensor[1-4]", target):
         prefix, kinds = target, _SENSOR_KINDS
     else:
@@ -296,12 +455,23 @@ def parse_fault(spec: str) -> dict[str, object]:
         if kind == "loss":
             v = 1.0 - v
         name = f"{prefix}_{field}"
-        _check_range(f"--fault {spec!r}: {kind} ({name})", v, field)
+        if kind in _POSITIVE and math.isfinite(v) and v <= 0:
+            unit = _POSITIVE[kind][target == "loadcell"]
+            raise ParameterError(f"--fault {spec!r}: {kind}={value} ({name}) must be > 0 {unit}"
+                                 + (", the reading clipped to [-R, R]" if kind == "saturate" else ""))
+        _check_range(f"--fault {spec!r}: {kind} ({name})", v, field, ranges)
         if name in out:
             raise ParameterError(f"--fault {spec!r}: {kind} given twice")
         out[name] = v
         if kind == "stuck":
             out[f"{prefix}_stuck"] = True
+    size, rate = f"{prefix}_spike_size" in out, f"{prefix}_spike_rate" in out
+    if size and not rate:
+        raise ParameterError(f"--fault {spec!r}: spike=SIZE needs its rate, spike_rate=HZ "
+                             f"(expected spikes per second), e.g. {target}:spike=5,spike_rate=2")
+    if rate and not size:
+        raise ParameterError(f"--fault {spec!r}: spike_rate without spike=SIZE (the size of "
+                             f"the spikes), e.g. {target}:spike=5,spike_rate=2")
     if window is not None:
         # a '-' inside an exponent (5e-1) is not a range separator
         m = re.fullmatch(r"\s*([0-9.]+(?:[eE][+-]?[0-9]+)?\s*s?)\s*(?:-\s*(.+))?", window)
@@ -335,8 +505,10 @@ def parse_faults(specs: list[str] | None) -> dict[str, object]:
 
 
 def describe_flags(flags: int) -> list[str]:
-    """Names of the fault targets in a flag word (``sensor1`` ... ``actuator``)."""
+    """Names of the fault targets in a flag word (``sensor1`` ... ``actuator``, ``loadcell``)."""
     names = [f"sensor{i + 1}" for i in range(N_SENSORS) if flags & (1 << i)]
     if flags & ACTUATOR_BIT:
         names.append("actuator")
+    if flags & LOADCELL_BIT:
+        names.append("loadcell")
     return names

@@ -124,6 +124,8 @@ def run_case(unzip: str, md, seed: int, write_fd: int) -> None:
                   3: "measured_acceleration_3", 4: "measured_damper_acceleration"}
     dropout_outputs = {sensor_out[i] for i in sensor_out
                        if report["set"].get(f"sensor{i}_dropout") == "True"}
+    if report["set"].get("loadcell_dropout") == "True":      # the load cell's reading
+        dropout_outputs.add("actuator_force")
     for k in range(N_STEPS):
         bad_this = []
         for j, v in enumerate(inputs):

@@ -70,6 +70,7 @@ UNIT_DEFINITIONS = {
     "1/s": {"s": -1},
     "s/m": {"s": 1, "m": -1},
     "m/s3": {"m": 1, "s": -3},
+    "N/s": {"kg": 1, "m": 1, "s": -3},
 }
 
 PARAMETER, INPUT, OUTPUT, CALCULATED = "parameter", "input", "output", "calculatedParameter"

@@ -8,13 +8,17 @@ Outputs are the values at the end of a step computed with the inputs that
 acted during it, so none depends directly on an input (ModelStructure says
 so, and a master sees no algebraic loop through the plant).
 
-Injected faults (parameters ``sensor1..4_*`` and ``actuator_*``, off by
-default; the core's ``faults`` module) act on the measured accelerations and
-on U before it reaches the structure. A non-finite or out-of-range input
+Injected faults (parameters ``sensor1..4_*``, ``loadcell_*`` and
+``actuator_*``, off by default; the core's ``faults`` module) act on the
+measured accelerations, on the load cell's reading ``actuator_force`` (never
+on the force acting on the structure, the output ``applied_force``, which
+equals ``actuator_force`` bit for bit while no load-cell fault acts) and on U
+before it reaches the structure. A non-finite or out-of-range input
 (|a_g| > 100 m/s2, |U| > 1e9 N) refuses the step with fmi2Discard and a log
 line naming it; the state is unchanged and the next step with valid inputs
 proceeds. The one non-finite output by design is an injected dropout
-(``sensorN_dropout``: the reading is NaN, logged as a warning when it starts).
+(``sensorN_dropout``, ``loadcell_dropout``: the reading is NaN, logged as a
+warning when it starts).
 A state that became non-finite is a latched failure (restore a
 saved FMU state to continue).
 """
@@ -78,8 +82,8 @@ _RESPONSE_PORTS = {
         ("energy_endstop", "J", "work absorbed by the damper's end-stops int -f_stop dx_4 dt"),
     ],
     "actuator": [
-        ("actuator_force", "N", "U applied to the damper (after the actuator's delay, lag and "
-                                "force limit)"),
+        ("actuator_force", "N", "the load cell: U applied to the damper (after the actuator's "
+                                "delay, lag and force limit), as read with the loadcell_* faults"),
         ("endstop_force", "N", "f_stop: force of the end-stops on the damper mass (impact force)"),
     ],
 }
@@ -98,6 +102,7 @@ _ACTUATOR_PARAMETERS = (
 
 
 _MEASURED = core.RESPONSE["measured_acceleration"]
+_LOAD_CELL = core.RESPONSE["actuator"].start          # actuator_force: the load cell's reading
 # the guard's ranges of the inputs (amd_guard; neither has a sign rule)
 _AG_RANGE, _U_RANGE = INPUT_RANGES["a_g"], INPUT_RANGES["U"]
 
@@ -109,7 +114,7 @@ class AmdPlant(Fmi2Slave):
                    "(none, locked, tmd or amd), driven by a_g and the actuator force U")
     direct_inputs = ("a_g", "U")       # amd_fmi: read from the input buffer in step
     state_attributes = ("_sim", "_response", "_derived", "_faults", "_U_applied",
-                        "faults_active", "faults_acted")
+                        "_applied_force", "faults_active", "faults_acted")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -132,7 +137,8 @@ class AmdPlant(Fmi2Slave):
         for prefix, fields, what in (
                 [(f"sensor{i}", core.faults.SENSOR_FIELDS,
                   f"accelerometer {i} ({core.faults.SENSOR_LABELS[i - 1]})") for i in (1, 2, 3, 4)]
-                + [("actuator", core.faults.ACTUATOR_FIELDS, "actuator")]):
+                + [("actuator", core.faults.ACTUATOR_FIELDS, "actuator"),
+                   ("loadcell", core.faults.LOADCELL_FIELDS, "load cell (actuator_force)")]):
             for name, kind, unit, neutral, text in fields:
                 self.port(f"{prefix}_{name}", PARAMETER, kind, unit=unit, start=neutral,
                           description=f"fault injection, {what}: {text}")
@@ -141,10 +147,15 @@ class AmdPlant(Fmi2Slave):
                   getter=lambda: self._U_applied,
                   description="actuator force that acted over the last step (U after the "
                               "injected actuator faults)")
+        self._applied_force = 0.0
+        self.port("applied_force", OUTPUT, unit="N", start=0.0, depends_on=(),
+                  getter=lambda: self._applied_force,
+                  description="force the actuator applied to the damper and floor 3 (the "
+                              "truth; actuator_force is the load cell's reading)")
         self.faults_active = 0
         self.port("faults_active", OUTPUT, int, start=0, depends_on=(),
                   description="injected faults acting at the last step: bits 1, 2, 4, 8 "
-                              "sensors 1-4, 16 actuator")
+                              "sensors 1-4, 16 actuator, 32 load cell")
         self.faults_acted = 0
         self.port("faults_acted", OUTPUT, int, start=0, depends_on=(),
                   description="bitwise OR of faults_active over the run")
@@ -179,13 +190,16 @@ class AmdPlant(Fmi2Slave):
                                     for name, *_ in f.SENSOR_FIELDS}) for i in (1, 2, 3, 4)]
         actuator = f.ActuatorFault(**{name: getattr(self, f"actuator_{name}")
                                       for name, *_ in f.ACTUATOR_FIELDS})
-        return f.FaultInjector(sensors, actuator, seed=int(self.noise_seed))
+        loadcell = f.LoadCellFault(**{name: getattr(self, f"loadcell_{name}")
+                                      for name, *_ in f.LOADCELL_FIELDS})
+        return f.FaultInjector(sensors, actuator, seed=int(self.noise_seed), loadcell=loadcell)
 
     def initialize(self):
         check_parameters(self)
         self._faults = self._fault_model()
         self.faults_active = self.faults_acted = 0
         self._U_applied = 0.0
+        self._applied_force = 0.0
         model = model_from_parameters(self, core, per_story_boucwen=True)
         model = model._replace(damper=core.DamperParameters(
             model.damper.m_a, model.damper.k_a, model.damper.c_a, float(self.stroke_max),
@@ -219,15 +233,23 @@ class AmdPlant(Fmi2Slave):
             U = faults.actuate(current_time, U, step_size)
         self._sim.step(a_g, U, step_size)
         self._U_applied = U if self._sim.config == 3 else 0.0
+        # the force that acted (after the actuator model), read before the load cell's
+        # faults: the same float as actuator_force whenever no load-cell fault acts
+        self._applied_force = float(self._response[_LOAD_CELL])
         if faults.enabled:
-            faults.corrupt_measurements(current_time + step_size,
-                                        self._response[_MEASURED])
+            t_end = current_time + step_size
+            response = self._response
+            faults.corrupt_measurements(t_end, response[_MEASURED], step_size)
+            response[_LOAD_CELL] = faults.corrupt_load_cell(t_end, response[_LOAD_CELL],
+                                                            step_size)
             new = faults.active & ~self.faults_acted
             if new:
-                self.log(f"{self.instance_name}: t={current_time + step_size:.6g} s: injected "
+                dropout = (any(getattr(self, f"sensor{i + 1}_dropout") and new & (1 << i)
+                               for i in range(4))
+                           or (self.loadcell_dropout and new & core.faults.LOADCELL_BIT))
+                self.log(f"{self.instance_name}: t={t_end:.6g} s: injected "
                          f"fault acting on {', '.join(core.faults.describe_flags(new))}"
-                         + (" (dropout: the reading is NaN by design)"
-                            if any(getattr(self, f"sensor{i + 1}_dropout") and new & (1 << i)
-                                   for i in range(4)) else ""), Fmi2Status.warning)
+                         + (" (dropout: the reading is NaN by design)" if dropout else ""),
+                         Fmi2Status.warning)
             self.faults_active = faults.active
             self.faults_acted = faults.acted

@@ -334,11 +334,17 @@ def _fault(value, args, ctx):
     if not value:
         return
     from amdcosim_physics import parse_faults
+    step = getattr(args, "step", None)
     for spec in value:
         try:
-            parse_faults([spec])
+            parsed = parse_faults([spec])
         except ValueError as exc:
             raise UsageError("--fault", spec, str(exc).split(": ", 1)[-1]) from None
+        for name, rate in parsed.items():       # a spike is drawn per step: at most one
+            if name.endswith("_spike_rate") and step and rate * step > 1:
+                raise UsageError("--fault", spec, f"spike_rate={rate:g} Hz is more than one "
+                                                  f"spike a step at --step {step:g} s "
+                                                  f"(at most {1 / step:g} Hz)")
     try:
         parse_faults(value)
     except ValueError as exc:

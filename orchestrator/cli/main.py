@@ -455,8 +455,10 @@ def make_parser() -> argparse.ArgumentParser:
                    help="also write <strategy>.csv next to <strategy>.h5 (HDF5, always written)")
     p.add_argument("--fault", action="append", metavar="TARGET:KIND[=V][@START[-END]]",
                    help="inject a fault into the active runs, e.g. sensor3:bias=0.5@5s, "
-                        "sensor3:stuck=0@5s, sensor2:dropout@5-6s, actuator:loss=1@5s, "
-                        "actuator:delay=0.05 (repeatable, one per target; docs/safety.md)")
+                        "sensor3:stuck=0@5s, sensor2:dropout@5-6s, sensor3:gain=-2@5s "
+                        "(reversed), sensor1:saturate=3, sensor2:spike=5,spike_rate=2@1s, "
+                        "loadcell:bias=2e5@5s, actuator:loss=1@5s, actuator:delay=0.05 "
+                        "(repeatable, one per target; docs/safety.md)")
     _add_set(p, "plant, estimator or controller",
              "k_1=9e7, plant.alpha_1=0.4, controller.C_c=3, estimator.known=A")
     _add_common(p, "results folder (default: results/<record>_pga<PGA>_<duration>s)",
