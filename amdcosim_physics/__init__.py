@@ -32,9 +32,10 @@ from .lqg import (LQGController, LQGDesign, LQGWeights, LinearModel, design_lqg,
                   kanai_tajimi, linear_model)
 from .mpc import MPCController, MPCDesign, MPCWeights, design_mpc
 
-from . import faults, health, mpc, supervisor
+from . import faults, health, isolation, mpc, supervisor
 from .faults import FaultInjector, parse_fault, parse_faults
 from .health import HealthMonitor, HealthSettings
-from .supervisor import SafetySupervisor, SupervisorSettings
+from .isolation import IsolationSettings, SensorIsolation
+from .supervisor import GapBridge, SafetySupervisor, SupervisorSettings
 
 __all__ = [n for n in dir() if not n.startswith("_")]

@@ -52,6 +52,9 @@ HEALTH_COVARIANCE_REPAIRED = 1
 HEALTH_OUT_OF_BOUNDS = 2
 HEALTH_INNOVATION_INCONSISTENT = 4
 HEALTH_MEASUREMENT_REFUSED = 8
+#: variance (m2/s4) given to a masked sensor's row of R: sigma = 1e6 m/s2, so that the update
+#: takes nothing from it (its Kalman gain column is about 1e-12 of a healthy one's)
+MASKED_VARIANCE = 1.0e12
 
 _PHI_LIMIT = 8.0      # |phi| clip: a factor e^8 ~ 3000 around the nominal value
 _FLOAT_MAX = float(np.finfo(np.float64).max)
@@ -633,6 +636,52 @@ class BoucWenUKF:
         self.health = HEALTH_OK
         self.steps = 0
         self._last_inputs = (0.0, 0.0)
+        #: bit j set: accelerometer j + 1 is masked (:meth:`mask_sensor`)
+        self.masked = 0
+        self._acc = np.zeros(self.n_acc)
+
+    # -- a reduced sensor set (fault isolation, :mod:`.isolation`) -----------------
+    def mask_sensor(self, j: int) -> None:
+        """Do without accelerometer ``j`` (0-based) from now on.
+
+        Its row of R becomes :data:`MASKED_VARIANCE`, so the update takes nothing from it,
+        and its reading is replaced by the filter's own predicted measurement of the last
+        update before each step (what eq. 18's pseudo-observation and the update see; a
+        non-finite or failed reading is then no longer a refusal). The filter is then the
+        UKF of the remaining sensors, designed with the same model, noise and tuning: no
+        table is needed. :attr:`dof` drops by one.
+        """
+        if not 0 <= j < self.n_acc:
+            raise ParameterError(f"sensor index {j!r}: this filter reads accelerometers "
+                                 f"0..{self.n_acc - 1}")
+        R = self.R
+        R[j, j] = MASKED_VARIANCE
+        self.masked |= 1 << j
+
+    @property
+    def dof(self) -> int:
+        """Measurements the next update uses: the unmasked accelerations and, once the
+        pseudo-observation exists, its three rows."""
+        used = self.n_acc - bin(self.masked).count("1")
+        return used + (self.n_z if self.n_z and self._has_z else 0)
+
+    def copy_from(self, other: "BoucWenUKF") -> None:
+        """Take over the whole state of ``other`` (a filter of the same model and size):
+        estimate, covariance, sigma points, R (with its masks), the pseudo-observation."""
+        if other._ws.shape != self._ws.shape or not np.array_equal(other._iw, self._iw):
+            raise ParameterError("copy_from: the filters differ in size or layout")
+        self._ws[:] = other._ws
+        for name in ("_has_z", "nis", "_nis_avg", "health", "steps", "_last_inputs",
+                     "_prediction_failed", "masked"):
+            setattr(self, name, getattr(other, name))
+
+    def _substitute_masked(self, acc) -> np.ndarray:
+        """``acc`` with each masked reading replaced by the last predicted measurement."""
+        out = self._acc
+        vec = self._buffer("vec")[0]
+        for j in range(self.n_acc):
+            out[j] = vec[j] if self.masked & (1 << j) else acc[j]
+        return out
 
     # -- the filter's arrays: views into the one work array ----------------------
     def _buffer(self, name: str) -> np.ndarray:
@@ -861,6 +910,8 @@ class BoucWenUKF:
         accelerations measured at t_k + dt. A non-finite measurement is refused:
         prediction only, health flag 8. Returns the health flag of this step."""
         self.health = HEALTH_OK
+        if self.masked:
+            acc = self._substitute_masked(acc)
         if math.isfinite(a_g) and math.isfinite(U):
             # the common case in one kernel call: predict, then update unless the
             # prediction needs the repairs of _predicted

@@ -81,6 +81,24 @@ L = P^- C' (C P^- C' + R)^-1. By separation the closed loop's eigenvalues are
 those of A_d - B_d K (regulator) and A_d - L C A_d (estimation error); the
 tests build the closed loop from the running controller and compare.
 
+A gap in the data (a sample refused: non-finite or out of range, e.g. a sensor
+dropout): the step's prediction is kept and updated with the sensors still valid,
+S the set of them, with the Kalman gain of that set for the steady-state prior
+covariance P^- (:func:`subset_gains`),
+
+    L_S = P^- C_S' (C_S P^- C_S' + R_S)^-1      (zero columns for the sensors missing)
+    q^+_k+1 = q^-_k+1 + L_S (y_S,k+1 - C_S q^-_k+1 - D_u,S U_k)
+
+the exact Kalman update for the first step of a gap (the filter is in its steady
+state then) and, for S empty, the time update alone (q^+ = q^-). Later in a gap the
+true prior covariance is larger than P^- (the lost sensor's information is missing),
+so L_S under-weights the sensors left: a suboptimal but unbiased update, whose
+error dynamics (I - L_S C_S) A_d are stable for every S of the shipped design
+(tested). The missing readings that the stroke observer and the braking guard use
+are replaced by the filter's own estimate C_j q^+ + D_u,j U_k. The filter has no a_g
+input (a_g is its process noise, or the Kanai-Tajimi states it estimates), so the
+prediction carries no held ground acceleration.
+
 Limits and safety
 -----------------
 The force clip and the stroke guard of :mod:`.actuator` act on U, the stroke
@@ -88,7 +106,7 @@ guard on the filter's estimate of x_4 and dx_4; the filter predicts with the
 U actually applied. Before them the braking stroke guard (``stroke_brake``,
 :func:`brake_force`) stops the damper at the stroke limit, on the stroke of the
 damper's own equation of motion (:meth:`LQGController.observe_stroke`). A
-measurement that is not finite is refused (no update, counted in
+measurement that is not finite is refused (the update of a gap above, counted in
 ``refused_measurements``); should U ever become non-finite, the
 controller outputs 0 and restarts the filter from rest. These parts depend on
 no estimator; a supervisor (safe mode, health input) plugs in at
@@ -299,6 +317,9 @@ class LQGDesign:
     estimator_poles: np.ndarray
     #: measurement matrix of the design's state (the frame's C, zeros for the ground filter)
     C: np.ndarray
+    #: the gain L_S of each set S of valid sensors (index: bit j set if sensor j is
+    #: valid; 15: L, 0: zero, the prediction alone), :func:`subset_gains`
+    L_subsets: np.ndarray
 
     @property
     def poles(self) -> np.ndarray:
@@ -352,7 +373,41 @@ def design_lqg(model: PlantModel, weights: LQGWeights, h: float) -> LQGDesign:
     L = Pm @ C.T @ np.linalg.inv(C @ Pm @ C.T + R)
     reg = np.linalg.eigvals(A_d - np.outer(B_d, K))
     est = np.linalg.eigvals(A_d - L @ C @ A_d)
-    return LQGDesign(h, lin, A_d, B_d, Q_d, R, K, L, reg, est, C)
+    return LQGDesign(h, lin, A_d, B_d, Q_d, R, K, L, reg, est, C, subset_gains(Pm, C, R))
+
+
+def reduced_set_gains(design: "LQGDesign") -> np.ndarray:
+    """The steady-state Kalman gain of each set of three sensors, for a sensor that has
+    failed for good (docs/safety.md, isolation): index j (0..3) the filter without sensor
+    j, L_j = P_j C_j' (C_j P_j C_j' + R_j)^-1 from the Riccati equation of that set (its
+    own steady state, not the full set's P^-), as an (n, 4) gain with a zero column j.
+    Designed in advance, like the full filter; the regulator K stays (separation)."""
+    from scipy.linalg import solve_discrete_are
+    C, R = design.C, design.R
+    m, n = C.shape
+    out = np.zeros((m, n, m))
+    for j in range(m):
+        keep = [i for i in range(m) if i != j]
+        Cs, Rs = C[keep], R[np.ix_(keep, keep)]
+        P = solve_discrete_are(design.A_d.T, Cs.T, design.Q_d, Rs)
+        out[j][:, keep] = P @ Cs.T @ np.linalg.inv(Cs @ P @ Cs.T + Rs)
+    return out
+
+
+def subset_gains(P_pred: np.ndarray, C: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """The Kalman gains of the update on a subset S of the sensors (module doc).
+
+    Index ``mask`` (bit j set: sensor j valid) of the result, shape (2^m, n, m):
+    L_S = P^- C_S' (C_S P^- C_S' + R_S)^-1 in the columns of S, zeros elsewhere (the
+    innovation of a missing sensor then counts for nothing); ``mask`` = 2^m - 1 is the
+    design's L, 0 the time update alone."""
+    m, n = C.shape
+    out = np.zeros((1 << m, n, m))
+    for mask in range(1, 1 << m):
+        S = [j for j in range(m) if mask >> j & 1]
+        Cs = C[S]
+        out[mask][:, S] = P_pred @ Cs.T @ np.linalg.inv(Cs @ P_pred @ Cs.T + R[np.ix_(S, S)])
+    return out
 
 
 @njit(cache=True)
@@ -372,6 +427,40 @@ def _update(xp, y, u_prev, C, D_u, L, K, xf, innov):
             v += L[j, i] * innov[i]
         xf[j] = v
         U -= K[j] * v
+    return U
+
+
+@njit(cache=True)
+def _update_subset(xp, y, mask, u_prev, C, D_u, L, K, xf, innov, y_est):
+    """The update of a gap (module doc): innovations of the valid sensors (bit j of
+    ``mask``) only, xf = xp + L (innov), L the gain of that set; ``y_est`` the
+    measurements with each missing one replaced by its estimate C_j xf + D_u,j u_prev.
+    Returns -K xf."""
+    n = xp.shape[0]
+    m = y.shape[0]
+    for i in range(m):
+        if (mask >> i) & 1:
+            r = y[i] - D_u[i] * u_prev
+            for j in range(n):
+                r -= C[i, j] * xp[j]
+            innov[i] = r
+        else:
+            innov[i] = 0.0
+    U = 0.0
+    for j in range(n):
+        v = xp[j]
+        for i in range(m):
+            v += L[j, i] * innov[i]
+        xf[j] = v
+        U -= K[j] * v
+    for i in range(m):
+        if (mask >> i) & 1:
+            y_est[i] = y[i]
+        else:
+            v = D_u[i] * u_prev
+            for j in range(n):
+                v += C[i, j] * xf[j]
+            y_est[i] = v
     return U
 
 
@@ -429,6 +518,13 @@ class LQGController:
         self._K = np.ascontiguousarray(d.K)
         self._A_d = np.ascontiguousarray(d.A_d)
         self._B_d = np.ascontiguousarray(d.B_d)
+        # the gains of a gap, by the mask of the valid sensors, and its filled measurements
+        self._gap_gains = [np.ascontiguousarray(g) for g in d.L_subsets]
+        self._y_bridge = np.zeros(N_MEASUREMENTS)
+        #: bit j set: sensor j failed for good (set_failed_sensors); its gains, designed in
+        #: advance for the three sensors left
+        self.failed = 0
+        self._reduced_gains = [np.ascontiguousarray(g) for g in reduced_set_gains(d)]
         self.x_pred = np.zeros(d.A_d.shape[0])     # q (and the ground filter's f)
         self.x_filt = np.zeros(d.A_d.shape[0])
         self._innov = np.zeros(N_MEASUREMENTS)
@@ -442,17 +538,53 @@ class LQGController:
         """Update with y_k+1 (4 values, m/s2), compute and limit U_k+1, predict; returns U."""
         u_prev = self.U
         self._u_held = u_prev
-        if math.isfinite(y[0] + y[1] + y[2] + y[3]):
-            self._relative_acc = float(y[3] - y[2])
-            self.observe_stroke(float(y[3]), u_prev)
-            U = _update(self.x_pred, y, u_prev, self._C, self._D_u, self._L, self._K,
-                        self.x_filt, self._innov)
-        else:                                    # refused: keep the prediction
-            self.refused_measurements += 1
-            self.x_filt[:] = self.x_pred
-            U = -float(self._K @ self.x_filt)
+        U = self._measure(y, u_prev)
         U = self.command(U)
         _predict(self.x_filt, U, self._A_d, self._B_d, self.x_pred)
+        return U
+
+    def set_failed_sensors(self, mask: int) -> None:
+        """Do without the sensors of ``mask`` (bit j: sensor j) from now on: one failed
+        sensor, the filter of the three left (:func:`reduced_set_gains`); 0, the full
+        filter again. Two or more is no design of this controller: refused (the FMU's
+        supervisor goes to the safe mode instead)."""
+        mask = int(mask)
+        if not 0 <= mask < 1 << N_MEASUREMENTS:
+            raise ParameterError(f"failed-sensor mask {mask!r}: bits 0..3 only")
+        if bin(mask).count("1") > 1:
+            raise ParameterError(f"failed-sensor mask {mask:#06b}: the LQG is designed for "
+                                 "one failed sensor at most")
+        self.failed = mask
+        self._L = (np.ascontiguousarray(self.design.L) if mask == 0
+                   else self._reduced_gains[mask.bit_length() - 1])
+
+    def _measure(self, y: np.ndarray, u_prev: float) -> float:
+        """The measurement update with y_k+1 and the stroke observer; returns -K q^+.
+
+        A non-finite y_j is a refused sample (counted in ``refused_measurements``): the
+        update uses the sensors left (the gain of that set, the module doc's gap) and the
+        stroke observer the filter's estimate of the missing reading."""
+        failed = self.failed
+        if not failed and math.isfinite(y[0] + y[1] + y[2] + y[3]):
+            self._relative_acc = float(y[3] - y[2])
+            self.observe_stroke(float(y[3]), u_prev)
+            return _update(self.x_pred, y, u_prev, self._C, self._D_u, self._L, self._K,
+                           self.x_filt, self._innov)
+        mask = 0
+        for j in range(N_MEASUREMENTS):
+            if math.isfinite(y[j]) and not failed >> j & 1:
+                mask |= 1 << j
+        full = (1 << N_MEASUREMENTS) - 1
+        if mask != full & ~failed:
+            self.refused_measurements += 1      # a failed sensor's readings are not refusals
+        # the three sensors left of a failed one: their own steady-state filter; a gap on
+        # top of that (or without a failure), the gap's gain of the sensors still valid
+        gains = self._L if failed and mask == full & ~failed else self._gap_gains[mask]
+        yb = self._y_bridge
+        U = _update_subset(self.x_pred, y, mask, u_prev, self._C, self._D_u,
+                           gains, self._K, self.x_filt, self._innov, yb)
+        self._relative_acc = float(yb[3] - yb[2])
+        self.observe_stroke(float(yb[3]), u_prev)
         return U
 
     def command(self, U_unlimited: float) -> float:

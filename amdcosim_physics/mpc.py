@@ -64,7 +64,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from .dynamics import njit
-from .lqg import (DRIFT, G, N_LINEAR, LQGController, LQGWeights, _predict, _sampled, _update,
+from .lqg import (DRIFT, G, N_LINEAR, LQGController, LQGWeights, _predict, _sampled,
                   design_model, linear_model)
 from .parameters import ParameterError
 
@@ -337,13 +337,7 @@ class MPCController(LQGController):
         predict; returns U_k+1."""
         u_prev = self.U
         self._u_held = u_prev
-        if math.isfinite(y[0] + y[1] + y[2] + y[3]):
-            self._relative_acc = float(y[3] - y[2])
-            self.observe_stroke(float(y[3]), u_prev)
-            self._filter_update(y, u_prev)
-        else:                                    # refused: keep the prediction
-            self.refused_measurements += 1
-            self.x_filt[:] = self.x_pred
+        self._measure(y, u_prev)           # the LQG's update (and that of a gap)
         if self.phase == 0:
             self._U_plan = self.solve(u_prev)
         else:
@@ -370,10 +364,6 @@ class MPCController(LQGController):
                                          self.reset, self.load_cell, stroke=xf[3],
                                          stroke_rate=xf[7])
         return U
-
-    def _filter_update(self, y, u_prev) -> None:
-        _update(self.x_pred, y, u_prev, self._C, self._D_u, self._L, self._K, self.x_filt,
-                self._innov)
 
     def _filter_predict(self, U) -> None:
         _predict(self.x_filt, U, self._A_d, self._B_d, self.x_pred)

@@ -37,12 +37,27 @@ middle of the strong motion within 5 % of the passive TMD (docs/safety.md):
 the active damper moves about five times as far as the TMD, and released
 without braking it hands that energy back to the structure.
 
-The mode is latched: only :meth:`reset` (the master's reset input) returns to
-active control, so the loop never chatters between modes. Whatever happens,
-the returned force is finite and |U| <= ``force_limit``.
+By default the mode is latched: only :meth:`reset` (the master's reset input)
+returns to active control, so the loop never chatters between modes. Optionally
+(``recovery_time`` t_r > 0; off by default, docs/safety.md says why) a switch for a
+recoverable reason (``RECOVERABLE``: the estimator's alarm, a refused input; never
+the actuator, the command or a held alarm) is undone once every check has been
+clean for t_r without a break: from that instant t_c the law's command U_law is
+faded back in over ``ramp_time``,
+
+    U(t) = (1 - g) U_c + g U_law,   g = min(1, (t - t_c)/ramp_time)
+
+U_c the force applied at t_c (``MODE_RECOVER``; every check of active control
+runs during it, and a failing one switches again at once). The clean time is the
+hysteresis: a fault that comes and goes faster than t_r keeps the safe mode.
+Whatever happens, the returned force is finite and |U| <= ``force_limit``.
 
 Modes: ``MODE_ACTIVE`` 0, ``MODE_RAMP`` 1 (ramping to 0), ``MODE_SAFE`` 2
-(U = 0, the passive TMD).
+(U = 0, the passive TMD), ``MODE_RECOVER`` 3 (ramping back to active control).
+
+:class:`GapBridge` is the controllers' input guard in time: a missing or refused
+sample is bridged by the law's own prediction (held value) for ``bridge_time``
+before it is reported here as a fault (``REASON_INPUT``).
 """
 from __future__ import annotations
 
@@ -52,7 +67,7 @@ from dataclasses import dataclass
 from .parameters import ParameterError
 from .simulation import Actuator
 
-MODE_ACTIVE, MODE_RAMP, MODE_SAFE = 0, 1, 2
+MODE_ACTIVE, MODE_RAMP, MODE_SAFE, MODE_RECOVER = 0, 1, 2, 3
 REASON_ESTIMATOR = 1
 REASON_INPUT = 2
 REASON_COMMAND = 4
@@ -67,6 +82,14 @@ REASON_NAMES = {REASON_ESTIMATOR: "estimator health alarm",
                 REASON_STROKE: "damper stroke beyond stroke_alarm for hold_time",
                 REASON_SURFACE: "sliding surface beyond surface_alarm for hold_time",
                 REASON_ACTUATOR: "actuator force (load cell) differs from the command"}
+#: the reasons a switch may be undone with ``recovery_time`` (a fault of the data that can
+#: clear); a faulty actuator, a non-finite command or a held force, stroke or surface alarm
+#: (the law itself misbehaving) always latch
+RECOVERABLE = REASON_ESTIMATOR | REASON_INPUT
+#: s, the controllers' default ``bridge_time``: a refused sample is bridged by prediction
+#: this long before it is a fault (50 steps at 1 kHz; the estimator's health_max_refused
+#: is set to match, docs/safety.md)
+BRIDGE_TIME = 0.05
 
 
 #: alarm thresholds for the paper's AMD (the controller FMU's defaults): about twice the
@@ -98,9 +121,21 @@ MPC_ALARMS = dict(LQG_ALARMS)
 SAFE_MODE_BRAKED = {"ramp_time": 1.0, "safe_damping_ratio": 1.0}
 SAFE_MODE_RELEASE = {"ramp_time": 0.05, "safe_damping_ratio": 0.0}
 #: MRSMC gain set -> its safe mode (the controller FMU's defaults are the "default" set's)
-SAFE_MODE_FOR_GAINS = {"default": SAFE_MODE_BRAKED, "practical": SAFE_MODE_RELEASE}
+#: the practical MRSMC (force and stroke limited) has no force alarm either (0: off), for
+#: the LQG's reason: its command before the clip grows with the response, and fault free
+#: it passed the 8 MN alarm on 27 of 90 training cases of the risk protocol (every 5th
+#: training record at its nine stripes; up to 46 MN at the top stripe, docs/safety.md).
+#: A runaway law is the surface alarm's (|S| held beyond surface_alarm), the applied force
+#: is clipped to the force limit, and the load cell checks the actuator
+PRACTICAL_MRSMC_SAFETY = {**SAFE_MODE_RELEASE, "force_alarm": 0.0}
+SAFE_MODE_FOR_GAINS = {"default": SAFE_MODE_BRAKED, "practical": PRACTICAL_MRSMC_SAFETY}
 #: the controller FMUs' parameters of the load-cell check, named and valued as the plant's
 LOAD_CELL_PARAMETERS = ("actuator_delay", "actuator_lag", "actuator_force_limit")
+
+
+#: s, the largest recovery_time and bridge_time (the guard's rules: amd_guard)
+MAX_RECOVERY_TIME = 600.0
+MAX_BRIDGE_TIME = 1.0
 
 
 def describe_reason(bits: int) -> str:
@@ -119,6 +154,8 @@ class SupervisorSettings:
     force_alarm: float = math.inf   # N
     stroke_alarm: float = math.inf  # m
     surface_alarm: float = math.inf  # unit of the law's surface (m/s for the MRSMC)
+    #: s every check must stay clean before a recoverable switch is undone; 0: latched (off)
+    recovery_time: float = 0.0
 
     def validate(self) -> "SupervisorSettings":
         if not (math.isfinite(self.safe_damping) and self.safe_damping >= 0):
@@ -129,6 +166,9 @@ class SupervisorSettings:
             if not (math.isfinite(v) and 0 <= v <= 60):
                 raise ParameterError(f"{name} = {v!r}: must be a finite number of seconds "
                                      "in [0, 60]")
+        if not (math.isfinite(self.recovery_time) and 0 <= self.recovery_time <= MAX_RECOVERY_TIME):
+            raise ParameterError(f"recovery_time = {self.recovery_time!r}: must be a finite "
+                                 f"number of seconds in [0, {MAX_RECOVERY_TIME:g}] (0: latched)")
         for name in ("force_limit", "force_alarm", "stroke_alarm", "surface_alarm"):
             v = getattr(self, name)
             if not v > 0:
@@ -137,10 +177,12 @@ class SupervisorSettings:
 
 
 class SafetySupervisor:
-    """The latch, the ramp and the checks of the module docstring (no allocation per step)."""
+    """The latch (or the hysteresis of ``recovery_time``), the ramps and the checks of the
+    module docstring (no allocation per step)."""
 
     def __init__(self, settings: SupervisorSettings | None = None):
         self.settings = (settings or SupervisorSettings()).validate()
+        self.recoveries = 0           # returns to active control begun (recovery_time)
         self.reset()
 
     def reset(self) -> None:
@@ -156,6 +198,11 @@ class SafetySupervisor:
         self._over = [0.0, 0.0, 0.0]      # time spent beyond force, stroke, surface alarms
         self._pending = 0
         self._pending_detail = ""
+        self._unclean = False             # a check that did not pass this step (no fault)
+        self.clean_time = 0.0             # s every check has been clean in the safe mode
+        self.recoverable = False          # this switch may be undone (recovery_time)
+        self.recovered_at: float | None = None   # start of the ramp back (MODE_RECOVER)
+        self._U_recover = 0.0             # U_c: the force applied at that start
 
     def flag(self, reason: int, detail: str) -> None:
         """Report a fault found outside :meth:`apply` (e.g. a refused input); acted on at
@@ -163,6 +210,11 @@ class SafetySupervisor:
         if not self._pending:
             self._pending_detail = detail
         self._pending |= reason
+
+    def note_unclean(self) -> None:
+        """Report a check that failed without being a fault (a refused input bridged by
+        :class:`GapBridge`): no fault, but this step is not clean for ``recovery_time``."""
+        self._unclean = True
 
     def apply(self, t: float, dt: float, U: float, health_alarm: bool = False,
               stroke: float = 0.0, surface: float = 0.0, force: float | None = None,
@@ -173,7 +225,8 @@ class SafetySupervisor:
         s = self.settings
         if force is None:
             force = U
-        if self.mode == MODE_ACTIVE:
+        mode = self.mode
+        if mode == MODE_ACTIVE or mode == MODE_RECOVER:
             reason, detail = self._pending, self._pending_detail
             if health_alarm:
                 reason |= REASON_ESTIMATOR
@@ -192,6 +245,7 @@ class SafetySupervisor:
                 reason |= REASON_SURFACE
                 detail = detail or self._held_detail(2, "|S|", surface, s.surface_alarm)
             self._pending = 0
+            self._unclean = False
             if reason:
                 if reason & REASON_ACTUATOR:
                     self.ramp_in_use, self.brake_in_use = s.actuator_ramp_time, 0.0
@@ -202,9 +256,24 @@ class SafetySupervisor:
                 self.detail = detail
                 self.switched_at = t
                 self._U_switch = self.U        # the last force applied: no step in U
-            else:
+                self.recoverable = s.recovery_time > 0 and not (reason & ~RECOVERABLE)
+                self.clean_time = 0.0
+                self.recovered_at = None
+            elif mode == MODE_ACTIVE:
                 self.U = self.limit(U)
                 return self.U
+            else:                              # ramping back: g from 0 to 1 over ramp_time
+                g = (t - self.recovered_at) / s.ramp_time if s.ramp_time > 0 else 1.0
+                if g >= 1.0:
+                    self.mode = MODE_ACTIVE
+                    self.U = self.limit(U)
+                else:
+                    self.U = self.limit((1.0 - g) * self._U_recover + g * self.limit(U))
+                return self.U
+        elif self.recoverable:
+            self._watch(t, dt, U, force, health_alarm, stroke, surface)
+            if self.mode == MODE_RECOVER or self.mode == MODE_ACTIVE:
+                return self.U               # U_c (g = 0), or the law's (ramp_time 0)
         if self.mode == MODE_RAMP:
             elapsed = t - self.switched_at
             frac = 1.0 - elapsed / self.ramp_in_use if self.ramp_in_use > 0 else 0.0
@@ -217,6 +286,35 @@ class SafetySupervisor:
             return self.U
         self.U = 0.0
         return 0.0
+
+    def _watch(self, t: float, dt: float, U: float, force: float, health_alarm: bool,
+               stroke: float, surface: float) -> None:
+        """In the safe mode of a recoverable switch: the clean time, and the start of the
+        ramp back once it reaches ``recovery_time``. Clean: no flag and no bridged refusal,
+        no health alarm, a finite command, |U|, |x_4|, |S| within their alarms (at this
+        instant: their hold timers restart from 0 on the way back). A flag of a reason that
+        is not recoverable (the load cell) makes the switch latch."""
+        s = self.settings
+        pending = self._pending
+        if pending & ~RECOVERABLE:
+            self.recoverable = False
+        clean = not (pending or self._unclean or health_alarm) and (
+            abs(force) <= s.force_alarm and abs(stroke) <= s.stroke_alarm
+            and abs(surface) <= s.surface_alarm and math.isfinite(U))   # NaN: not <=
+        self._pending = 0
+        self._unclean = False
+        self.clean_time = self.clean_time + dt if clean and self.recoverable else 0.0
+        if self.clean_time >= s.recovery_time - 1e-12 and self.recoverable:
+            self.mode = MODE_RECOVER
+            self.recovered_at = t
+            self.recoveries += 1
+            self._U_recover = self.U          # the last force applied: no step in U
+            self._over[0] = self._over[1] = self._over[2] = 0.0
+            self.clean_time = 0.0
+            if s.ramp_time <= 0:
+                self.mode = MODE_ACTIVE
+                self.U = self.limit(U)
+            # else: g = 0 at this instant, U = U_c
 
     def _beyond(self, j: int, value: float, limit: float, dt: float) -> bool:
         """|value| above ``limit`` for ``hold_time`` (timer j); NaN compares False (it is
@@ -236,6 +334,52 @@ class SafetySupervisor:
             return 0.0
         lim = self.settings.force_limit
         return max(-lim, min(lim, U))
+
+
+class GapBridge:
+    """A missing or refused input sample bridged by prediction before it counts as a fault.
+
+    A controller whose input is refused (non-finite or out of range: a sensor dropout, a
+    lost estimate) goes on with its prediction: the Kalman filter's time update and its
+    measurement update on the sensors still valid (LQG, MPC), the last valid estimate
+    held (MRSMC). Each step it tells :meth:`refused` (at least one input refused) or
+    :meth:`valid` (all inputs valid). With h the step, the gap
+
+        g_k = g_k-1 + h  (a refused step),   g_k = 0  (a valid one)
+
+    is the time since the last valid sample. A refused step is bridged while
+    g <= ``bridge_time`` and is a fault (:meth:`refused` returns True: the controller
+    flags ``REASON_INPUT`` to its :class:`SafetySupervisor`) once g > ``bridge_time``;
+    ``bridge_time`` = 0: every refusal is a fault. At 1 kHz the default 0.05 s bridges up
+    to 50 refused steps in a row and flags the 51st. Plain data (part of the FMU state);
+    no allocation per step.
+    """
+
+    def __init__(self, bridge_time: float = BRIDGE_TIME):
+        v = float(bridge_time)
+        if not (math.isfinite(v) and 0 <= v <= MAX_BRIDGE_TIME):
+            raise ParameterError(f"bridge_time = {bridge_time!r}: must be a finite number of "
+                                 f"seconds in [0, {MAX_BRIDGE_TIME:g}] (0: every refused "
+                                 "input is a fault)")
+        self.bridge_time = v
+        self.gap = 0.0          # s since the last valid sample
+        self.steps = 0          # refused steps in a row
+
+    def refused(self, dt: float) -> bool:
+        """A step with a refused input; True if the gap is now longer than bridge_time."""
+        self.gap += dt
+        self.steps += 1
+        return self.gap > self.bridge_time + 1e-12
+
+    def valid(self) -> None:
+        """A step with every input valid: the gap ends."""
+        self.gap = 0.0
+        self.steps = 0
+
+    @property
+    def bridging(self) -> bool:
+        """A gap in progress that is not (yet) a fault."""
+        return 0.0 < self.gap <= self.bridge_time + 1e-12
 
 
 #: the load-cell check's tolerance: an alarm when |F_measured - F_expected| exceeds

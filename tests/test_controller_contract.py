@@ -212,10 +212,12 @@ def test_wiring_by_name_reproduces_the_ssd_for_the_mrsmc(fmus):
     assert set(by_name.connections) == set(ssd.connections)
     assert [i for i, _ in by_name.instances] == [i for i, _ in ssd.instances]
     lqg = system_for("amd", controller=resolve("lqg", fmus))
-    # the LQG takes the estimator's health alarm (its safe mode, issue 11): the estimator joins
+    # the LQG takes the estimator's health alarm (its safe mode, issue 11) and its failed-
+    # sensor flags (its filter's reconfiguration, issue 23): the estimator joins
     assert [i for i, _ in lqg.instances] == ["plant", "estimator", "controller"]
     assert sorted(c for c in lqg.connections if c[1].startswith("controller.")) == sorted(
         [("estimator.health_alarm", "controller.health_alarm")]
+        + [(f"estimator.sensor_failed_{i}", f"controller.sensor_failed_{i}") for i in (1, 2, 3, 4)]
         + [(f"plant.{n}", f"controller.{n}") for n in (
             "measured_acceleration_1", "measured_acceleration_2", "measured_acceleration_3",
             "measured_damper_acceleration", "actuator_force")])

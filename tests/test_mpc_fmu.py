@@ -138,13 +138,14 @@ def test_the_fmu_refuses_a_step_it_was_not_designed_for_and_bad_parameters(fmu_d
 
 
 def test_the_registry_entry_wires_the_mpc_as_the_lqg(fmu_dir):
-    """The contract: the MPC takes the four accelerometers, the load cell and the estimator's
-    health alarm (so the estimator joins), every port with a unit; its gain set is its core's
-    defaults but the noise, which the scenario sets."""
+    """The contract: the MPC takes the four accelerometers, the load cell, the estimator's
+    health alarm and its failed-sensor flags (so the estimator joins), every port with a
+    unit; its gain set is its core's defaults but the noise, which the scenario sets."""
     spec = CONTROLLERS["mpc"]
     wiring = resolve("mpc", fmus_of(fmu_dir))
     assert wiring.needs_estimator == spec.estimator
-    assert set(wiring.sources) == set(MEASUREMENTS) | {"actuator_force", "health_alarm"}
+    assert set(wiring.sources) == set(MEASUREMENTS) | {"actuator_force", "health_alarm"} | {
+        f"sensor_failed_{i}" for i in (1, 2, 3, 4)}
     defaults = dataclasses.asdict(MPCWeights())
     defaults.pop("noise_rms")
     assert spec.gain_sets["default"] == defaults

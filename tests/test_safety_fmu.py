@@ -56,11 +56,11 @@ FAULTS = [
     ("actuator:stuck=5e5@2s", 2.0, "load cell"),
     ("actuator:delay=0.05@2s", 2.0, "load cell"),
 ]
+#: the sensor faults without the estimator's isolation bank: today's safe mode
+NO_ISOLATION = {"estimator": {"isolation": "false"}}
 
 
-@pytest.mark.parametrize("spec, start, path", FAULTS, ids=[f[0] for f in FAULTS])
-def test_fault_detected_safe_mode_and_no_worse_than_tmd(loop, spec, start, path):
-    r = loop(faults=[spec])
+def _check_safe_mode(loop, r, spec, start, path):
     target = spec.split(":")[0]
     assert r["faults_acted"] == [target]
     assert r["safe_mode"], f"{spec}: no safe mode"
@@ -87,14 +87,50 @@ def test_fault_detected_safe_mode_and_no_worse_than_tmd(loop, spec, start, path)
     assert np.all(U[t >= r["safe_mode_at_s"] + ramp + 1e-9] == 0.0), "U = 0 after the ramp"
 
 
+@pytest.mark.parametrize("spec, start, path", FAULTS, ids=[f[0] for f in FAULTS])
+def test_fault_detected_safe_mode_and_no_worse_than_tmd(loop, spec, start, path):
+    """Without the isolation bank (estimator isolation = false) every fault sends the loop
+    to the safe mode; actuator faults do so with it too."""
+    r = loop(faults=[spec], sets=NO_ISOLATION if path == "estimator" else None)
+    _check_safe_mode(loop, r, spec, start, path)
+
+
+SENSOR_FAULTS = [f for f in FAULTS if f[2] == "estimator"]
+
+
+@pytest.mark.parametrize("spec, start, path", SENSOR_FAULTS, ids=[f[0] for f in SENSOR_FAULTS])
+def test_sensor_fault_isolated_and_no_worse_than_tmd(loop, spec, start, path):
+    """With the isolation bank (the default) a failed floor accelerometer is named within
+    1.5 s of the fault (the CUSUM gathers evidence for the marginal ones: docs/safety.md)
+    and the loop continues without it, or, where the bank cannot name it, the safe mode
+    of the test above; either way no story beyond 1.05 x the TMD."""
+    r = loop(faults=[spec])
+    target = spec.split(":")[0]
+    assert r["faults_acted"] == [target]
+    ratio = r["peak_drift"] / loop.tmd
+    print(f"{spec}: isolated {r.get('sensor_isolated')} at {r.get('sensor_isolated_at_s')} s, "
+          f"safe mode {r['safe_mode_at_s']}, drift/TMD {np.round(ratio, 3)}")
+    if r.get("sensor_isolated") is None:
+        _check_safe_mode(loop, r, spec, start, path)
+        return
+    assert r["sensor_isolated"] == target
+    assert start <= r["sensor_isolated_at_s"] < start + 1.5, r
+    assert not r["safe_mode"], r
+    assert r["peak_force"] <= FORCE_LIMIT * (1 + 1e-12)
+    assert np.all(ratio <= 1.05), f"{spec}: drift / TMD = {ratio}"
+
+
 LQG_FAULTS = [("sensor3:stuck=0@2s", "estimator"), ("sensor3:dropout@2s", "input"),
               ("actuator:loss=1@2s", "load cell"), ("actuator:delay=0.05@2s", "load cell")]
+#: with the isolation bank, the LQG's sensor faults (as the MRSMC's above)
+LQG_SENSOR_FAULTS = ["sensor3:stuck=0@2s", "sensor3:dropout@2s", "sensor4:stuck=0@2s"]
 
 
 @pytest.mark.parametrize("spec, path", LQG_FAULTS, ids=[f[0] for f in LQG_FAULTS])
 def test_lqg_fault_detected_safe_mode_and_no_worse_than_tmd(loop, spec, path):
     """The LQG FMU under the same health input, load cell and safe mode as the MRSMC."""
-    r = loop(faults=[spec], controller="lqg")
+    r = loop(faults=[spec], controller="lqg",
+             sets=NO_ISOLATION if spec.startswith("sensor") else None)
     assert r["faults_acted"] == [spec.split(":")[0]]
     assert r["safe_mode"] and 2.0 <= r["safe_mode_at_s"] < 2.5, r
     assert path in r["safe_mode_reason"], r["safe_mode_reason"]
@@ -105,6 +141,22 @@ def test_lqg_fault_detected_safe_mode_and_no_worse_than_tmd(loop, spec, path):
     U, t = r["res"]["controller.U"], r["res"].time
     ramp = SAFE_MODE_RELEASE["ramp_time"]
     assert np.all(U[t >= r["safe_mode_at_s"] + ramp + 1e-9] == 0.0), "U = 0 after the ramp"
+
+
+@pytest.mark.parametrize("spec", LQG_SENSOR_FAULTS)
+def test_lqg_sensor_fault_isolated_and_no_worse_than_tmd(loop, spec):
+    """The estimator (watching the damper's accelerometer too, as it does for the LQG)
+    names the failed sensor within 0.5 s; the LQG's filter continues on the three left
+    with the gain designed for them: no safe mode, no story beyond 1.05 x the TMD."""
+    r = loop(faults=[spec], controller="lqg")
+    target = spec.split(":")[0]
+    ratio = r["peak_drift"] / loop.tmd
+    print(f"lqg {spec}: isolated {r.get('sensor_isolated')} at "
+          f"{r.get('sensor_isolated_at_s')} s, drift/TMD {np.round(ratio, 3)}")
+    assert r["sensor_isolated"] == target, r
+    assert 2.0 <= r["sensor_isolated_at_s"] < 2.5, r
+    assert not r["safe_mode"], r
+    assert np.all(ratio <= 1.05), f"{spec}: drift / TMD = {ratio}"
 
 
 def test_lqg_fault_free_never_switches(loop):

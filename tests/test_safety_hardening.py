@@ -30,7 +30,10 @@ def _nominal(inp):
 @pytest.mark.parametrize("j, value", [(0, math.nan), (2, math.inf), (9, math.nan),
                                       (1, 1e300), (7, -1.0), (8, 2.0)])
 def test_controller_bad_input_held_logged_safe_mode(fmu_dir, j, value):
-    c, inp, out = _controller(fmu_dir, f"ctrl_bad_{j}", force_limit=1e6, ramp_time=0.1)
+    # bridge_time 0: the first refusal is a fault (the 10 refused steps would be bridged by
+    # the default 0.05 s; tests/test_transients.py tests that)
+    c, inp, out = _controller(fmu_dir, f"ctrl_bad_{j}", force_limit=1e6, ramp_time=0.1,
+                              bridge_time=0.0)
     _nominal(inp)
     rng = np.random.default_rng(j)
     for k in range(300):
@@ -171,12 +174,14 @@ def test_every_parameter_has_a_range(fmu_dir):
 
 @pytest.mark.parametrize("j, value", [(1, 1e300), (3, math.nan), (4, math.nan), (5, -2.0)])
 def test_lqg_bad_input_logged_safe_mode(fmu_dir, j, value):
-    """The LQG FMU: a refused measurement is not used (counted), a refused health_alarm or
-    reset holds its last value; each is logged by name and sends the loop to its safe mode."""
+    """The LQG FMU: a refused measurement is left out of the update (counted), a refused
+    health_alarm or reset holds its last value; each is logged by name and, with
+    bridge_time 0 (the default 0.05 s bridges one refused step: tests/test_transients.py),
+    sends the loop to its safe mode."""
     names = ["measured_acceleration_1", "measured_acceleration_2", "measured_acceleration_3",
              "measured_damper_acceleration", "health_alarm", "safe_mode_reset", "actuator_force"]
     c = Component(fmu_dir / "lqg.fmu", f"lqg_bad_{j}")
-    c.set_start_values({"force_limit": 1e6})
+    c.set_start_values({"force_limit": 1e6, "bridge_time": 0.0})
     c.initialize(0.0)
     inp, out = c.bind(names, ["U", "safe_mode", "safe_mode_at", "refused_measurements",
                               "estimated_damper_stroke"])

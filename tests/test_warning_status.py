@@ -44,8 +44,9 @@ def test_controller_held_input_is_a_warning_every_step(fmu_dir, j, value):
     for k in range(20, 30):            # each held step names the variable and its value
         assert any(line.startswith("[warning]") and f"input {name} = {value!r}" in line
                    for line in lines[k]), (k, lines[k])
-    # after the run of refusals the controller is in its safe mode: no more warnings
-    assert statuses[31:] == [OK] * (60 - 31), statuses
+    # the run of 10 refusals was bridged (bridge_time 0.05 s: no safe mode, whose switch would
+    # warn too); after it no more warnings
+    assert statuses[30:] == [OK] * (60 - 30), statuses
 
 
 def _plant_and_estimator(fmu_dir, tag, plant_sets=None):

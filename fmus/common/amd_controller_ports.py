@@ -8,11 +8,14 @@ amd-cosim declares besides its law (docs/safety.md):
 * :func:`declare_safety_ports`: the safe mode's inputs (``health_alarm``,
   ``safe_mode_reset``, ``actuator_force`` -- the actuator's load cell, the
   plant's output of that name), its parameters (ramp, brake, alarms, the
-  actuator model of the load-cell check) and outputs (``safe_mode``,
-  ``safe_mode_reason``, ``safe_mode_at``);
+  actuator model of the load-cell check, ``bridge_time``, ``recovery_time``) and
+  outputs (``safe_mode``, ``safe_mode_reason``, ``safe_mode_at``,
+  ``safe_mode_recoveries``);
 * :class:`SafeMode`: built at initialisation from those parameters, it runs
-  the physics core's :class:`SafetySupervisor` and :class:`ActuatorMonitor`
-  each step and logs the switch with its reason. No allocation per step
+  the physics core's :class:`SafetySupervisor`, :class:`ActuatorMonitor` and
+  :class:`GapBridge` each step: a refused input (:meth:`SafeMode.input_refused`)
+  is bridged for ``bridge_time`` and then flagged, and every switch, return to
+  active control and first refusal of a run is logged. No allocation per step
   (a log line only when something happens).
 """
 from __future__ import annotations
@@ -39,17 +42,46 @@ def count_saturation(slave, bits) -> None:
         slave.saturated_steps += 1
 
 
+#: the estimator's failed-sensor flags (Real, 0 or 1), taken by a controller with its own
+#: filter of the four accelerometers (docs/safety.md, isolation)
+FAILED_SENSOR_INPUTS = tuple(f"sensor_failed_{i}" for i in (1, 2, 3, 4))
+_SENSOR_LABELS = ("floor 1", "floor 2", "floor 3", "the damper mass")
+
+
+def declare_failed_sensor_inputs(slave) -> None:
+    """The inputs sensor_failed_1..4: above 0.5, accelerometer i has failed (the estimator
+    isolated it) and the filter continues on the three left."""
+    for name, label in zip(FAILED_SENSOR_INPUTS, _SENSOR_LABELS):
+        slave.port(name, _INPUT, unit="1", start=0.0,
+                   description=f"the estimator's {name}: above 0.5 the accelerometer of "
+                               f"{label} has failed; the filter does without it (two or "
+                               "more: the safe mode)")
+
+
+def failed_mask(values) -> int:
+    """Bit j set for each sensor_failed_(j+1) value above 0.5 (NaN: not set)."""
+    mask = 0
+    for j, v in enumerate(values):
+        if v > 0.5:
+            mask |= 1 << j
+    return mask
+
+
 def declare_safety_ports(slave, core, surface: bool, stroke_source: str, release: dict,
-                         alarms: dict | None = None) -> None:
+                         alarms: dict | None = None, failed_sensors: bool = False) -> None:
     """The safe mode's ports; ``surface``: the law has a sliding surface (its alarm);
     ``stroke_source``: where the x_4 the stroke alarm watches comes from; ``release``: the
     default ``ramp_time`` and ``safe_damping_ratio`` (the core's SAFE_MODE_* tables);
-    ``alarms``: the default thresholds (the core's PAPER_AMD_ALARMS unless given)."""
+    ``alarms``: the default thresholds (the core's PAPER_AMD_ALARMS unless given);
+    ``failed_sensors``: also the estimator's failed-sensor flags sensor_failed_1..4 (declared
+    after safe_mode_reset, before actuator_force)."""
     slave.port("health_alarm", _INPUT, unit="1", start=0.0,
                description="the estimator's health_alarm: above 0.5 the controller goes to "
                            "its safe mode")
     slave.port("safe_mode_reset", _INPUT, unit="1", start=0.0,
                description="above 0.5: leave the (latched) safe mode and resume control")
+    if failed_sensors:            # a controller with its own filter of the accelerometers
+        declare_failed_sensor_inputs(slave)
     slave.port("actuator_force", _INPUT, unit="N", start=0.0,
                description="the actuator's load cell: the force applied over the last step "
                            "(the plant's actuator_force), checked against the command")
@@ -84,18 +116,32 @@ def declare_safety_ports(slave, core, surface: bool, stroke_source: str, release
     slave.port("use_health", _PARAMETER, bool, start=True,
                description="act on the health_alarm input (false: the supervisor's own "
                            "checks only)")
+    slave.port("bridge_time", _PARAMETER, unit="s", start=float(core.supervisor.BRIDGE_TIME),
+               description="a refused input (non-finite or out of range) is bridged this "
+                           "long by the law's prediction (the Kalman filter's update on the "
+                           "other sensors, or the last valid value held); a longer gap sends "
+                           "the loop to its safe mode (0: the first refusal does)")
+    slave.port("recovery_time", _PARAMETER, unit="s", start=float(sv.recovery_time),
+               description="after a safe mode for an estimator alarm or a refused input: "
+                           "once every check has been clean this long, U ramps back to the "
+                           "law's over ramp_time (0: the safe mode is latched; docs/safety.md)")
     slave.safe_mode = 0
     slave.port("safe_mode", _OUTPUT, int, start=0, depends_on=(),
                description="0 active control, 1 ramping U to 0, 2 safe mode (U = 0, the "
-                           "passive TMD); latched until safe_mode_reset")
+                           "passive TMD), 3 ramping back to active control (recovery_time); "
+                           "latched until safe_mode_reset unless recovery_time > 0")
     slave.safe_mode_reason = 0
     slave.port("safe_mode_reason", _OUTPUT, int, start=0, depends_on=(),
                description="why the safe mode was entered: bits 1 estimator health alarm, "
-                           "2 refused input, 4 non-finite command, 8 force, 16 stroke, "
-                           "32 sliding surface, 64 actuator (load cell)")
+                           "2 refused input (longer than bridge_time), 4 non-finite command, "
+                           "8 force, 16 stroke, 32 sliding surface, 64 actuator (load cell)")
     slave.safe_mode_at = -1.0
     slave.port("safe_mode_at", _OUTPUT, unit="s", start=-1.0, depends_on=(),
-               description="time the safe mode was entered (-1: not entered)")
+               description="time the safe mode was (last) entered (-1: not entered)")
+    slave.safe_mode_recoveries = 0
+    slave.port("safe_mode_recoveries", _OUTPUT, int, start=0, depends_on=(),
+               description="returns to active control begun after recovery_time clean "
+                           "(0 unless recovery_time > 0)")
 
 
 def check_ruled_parameters(slave, guard) -> None:
@@ -133,9 +179,10 @@ def _limit(value) -> float:
 class SafeMode:
     """The supervisor and the load-cell check of one controller FMU instance.
 
-    Part of the FMU's state (deep-copied by fmi2GetFMUstate): it holds no reference to the
-    slave or to a module. :meth:`apply` computes U; :meth:`publish` sets the slave's outputs
-    and logs what happened."""
+    Part of the FMU's state (deep-copied by fmi2GetFMUstate; a gap in progress included):
+    it holds no reference to the slave or to a module. Each step the FMU calls
+    :meth:`inputs_valid` or :meth:`input_refused`, then :meth:`apply` computes U and
+    :meth:`publish` sets the slave's outputs and logs what happened."""
 
     def __init__(self, slave, core, damper):
         sv = core.supervisor
@@ -146,15 +193,76 @@ class SafeMode:
             ramp_time=float(slave.ramp_time), hold_time=float(slave.hold_time),
             safe_damping=2.0 * float(slave.safe_damping_ratio) * math.sqrt(damper.k_a * damper.m_a),
             force_limit=_limit(slave.force_limit), force_alarm=_limit(slave.force_alarm),
-            stroke_alarm=_limit(slave.stroke_alarm), surface_alarm=_limit(surface)))
+            stroke_alarm=_limit(slave.stroke_alarm), surface_alarm=_limit(surface),
+            recovery_time=float(slave.recovery_time)))
+        self.gap = sv.GapBridge(float(slave.bridge_time))
+        self.input_logged = False          # the present run of refusals has been logged
+        self._recovering = self.supervisor.settings.recovery_time > 0
         limit = min(_limit(slave.force_limit), _limit(slave.actuator_force_limit))
         self.load_cell = sv.ActuatorMonitor(
             delay=float(slave.actuator_delay), lag=float(slave.actuator_lag), force_limit=limit)
         self._active, self._actuator, self._input = sv.MODE_ACTIVE, sv.REASON_ACTUATOR, sv.REASON_INPUT
+        self._recover = sv.MODE_RECOVER
         self._describe = sv.describe_reason
         self.safe_mode_at = -1.0
         self.messages: list[str] = []      # log lines of the step (events only)
+        self.failed_sensors = 0            # the failed-sensor flags acted on
+        self._estimator = sv.REASON_ESTIMATOR
         self.publish(slave)
+
+    def sensors_failed(self, ctrl, mask: int, t: float) -> None:
+        """The estimator's failed-sensor flags ``mask`` (bit j: sensor j + 1) at the step
+        from ``t``: one failed sensor, ``ctrl`` (an LQG filter) continues on the three
+        left (``set_failed_sensors``, designed in advance); two or more, the safe mode."""
+        if mask == self.failed_sensors:
+            return
+        self.failed_sensors = mask
+        names = ", ".join(f"sensor{j + 1} ({_SENSOR_LABELS[j]})" for j in range(4)
+                          if mask >> j & 1)
+        if bin(mask).count("1") > 1:
+            self.supervisor.flag(self._estimator, f"two or more accelerometers failed: {names}")
+            return
+        ctrl.set_failed_sensors(mask)
+        self.messages.append(f"t={t:.6g} s: " + (
+            f"{names} failed (the estimator's flag): the filter continues on the other three, "
+            "with its gain designed for them" if mask else "every accelerometer healthy again: "
+            "the full filter"))
+
+    def take_failed_flags(self, slave, ctrl, t: float) -> None:
+        """:meth:`sensors_failed` with the slave's sensor_failed_1..4 inputs, when every one
+        of them is admissible (a refused flag is the guard's: held, as any refused input)."""
+        flags = [float(getattr(slave, n)) for n in FAILED_SENSOR_INPUTS]
+        if all(0.0 <= v <= 1.0 for v in flags):
+            self.sensors_failed(ctrl, failed_mask(flags), t)
+
+    def failed_readings(self, names) -> tuple:
+        """The input names of the accelerometers in ``names`` that have failed (their
+        readings are no longer used, so not refused either)."""
+        return tuple(n for j, n in enumerate(names) if self.failed_sensors >> j & 1)
+
+    def inputs_valid(self) -> None:
+        """Every input of the step admitted: a gap in progress ends."""
+        if self.gap.steps:
+            self.gap.valid()
+        self.input_logged = False
+
+    def input_refused(self, slave, t: float, dt: float, message: str, action: str) -> None:
+        """A step (from ``t``, of length ``dt``) with a refused input, ``message`` naming it
+        and ``action`` what the law does instead: bridged while the gap is at most
+        ``bridge_time`` (the step is only not clean for ``recovery_time``), else flagged
+        as ``REASON_INPUT``. Logged once per run of refusals (the step ends with fmi2Warning
+        either way: the input guard reported it)."""
+        gap = self.gap
+        if gap.refused(dt):
+            self.supervisor.flag(self._input, f"{message}, for {gap.gap:.3g} s > bridge_time "
+                                              f"= {gap.bridge_time:g} s")
+        else:
+            self.supervisor.note_unclean()
+        if not self.input_logged:
+            slave.log(f"{slave.instance_name}: t={t:.6g} s: {message}; {action}, bridged for "
+                      f"up to bridge_time = {gap.bridge_time:g} s before the safe mode (logged "
+                      "once per run of refusals)", _warning())
+            self.input_logged = True
 
     def apply(self, t_end: float, dt: float, U: float, U_unlimited: float, alarm: float,
               reset: float, load_cell: float, stroke: float, stroke_rate: float,
@@ -171,7 +279,7 @@ class SafeMode:
             U = sup.limit(U)
             self.load_cell.command(U, dt)
             return U
-        if sup.mode == self._active:
+        if sup.mode == self._active or self._recovering:
             detail = self.load_cell.check(load_cell, dt)
             if detail is not None:
                 sup.flag(self._actuator, f"actuator_force: {detail}")
@@ -183,14 +291,28 @@ class SafeMode:
                       stroke=stroke, surface=surface, force=U_unlimited,
                       stroke_rate=stroke_rate)
         self.load_cell.command(U, dt)
-        if was == self._active and sup.mode != was:
+        mode = sup.mode
+        if mode != was:
+            self._log_transition(t_end, was, mode)
+        return U
+
+    def _log_transition(self, t_end: float, was: int, mode: int) -> None:
+        sup = self.supervisor
+        if was == self._active or (was == self._recover and mode != self._active):
             self.safe_mode_at = t_end
             self.messages.append(
                 f"t={t_end:.6g} s: safe mode: {self._describe(sup.reason)} ({sup.detail}); "
                 f"U ramps to 0 over {sup.ramp_in_use:g} s"
                 f"{', braking the damper,' if sup.brake_in_use > 0 else ''} and stays 0 until "
-                "reset")
-        return U
+                + (f"every check is clean for recovery_time = {sup.settings.recovery_time:g} s"
+                   if sup.recoverable else "reset"))
+        elif mode == self._recover or (mode == self._active and was != self._recover):
+            self.messages.append(
+                f"t={t_end:.6g} s: every check clean for {sup.settings.recovery_time:g} s "
+                f"after the safe mode of t={self.safe_mode_at:.6g} s: U ramps back to the "
+                f"law's over ramp_time = {sup.settings.ramp_time:g} s")
+        elif mode == self._active:
+            self.messages.append(f"t={t_end:.6g} s: active control resumed")
 
     def publish(self, slave) -> None:
         """The outputs ``safe_mode``, ``safe_mode_reason``, ``safe_mode_at``; the log lines."""
@@ -198,6 +320,7 @@ class SafeMode:
         slave.safe_mode = sup.mode
         slave.safe_mode_reason = sup.reason
         slave.safe_mode_at = self.safe_mode_at
+        slave.safe_mode_recoveries = sup.recoveries
         if self.messages:
             for text in self.messages:
                 slave.log(f"{slave.instance_name}: {text}", _warning())

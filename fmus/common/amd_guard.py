@@ -61,12 +61,22 @@ PARAMETER_RULES: list[tuple[str, tuple]] = [
     (r"(sensor[1-4]|actuator)_fault_(start|end)", _R(0.0, 1e6)),
     (r"sensor[1-4]_(stuck|dropout)", ("bool",)),
     (r"sensor[1-4]_(stuck_value|bias|drift_rate)", _R(-1e3, 1e3)),
-    (r"sensor[1-4]_gain_error", _R(-1.0, 100.0)),
+    (r"sensor[1-4]_gain_error", _R(-100.0, 100.0)),       # -2: a reversed sensor
     (r"sensor[1-4]_noise_rms", _R(0.0, 1e3)),
+    (r"sensor[1-4]_(saturation|spike_size)", _R(0.0, 1e3)),  # m/s2, 0: none
+    (r"sensor[1-4]_spike_rate", _R(0.0, 1e6)),           # 1/s (and rate x step <= 1, core)
     (r"actuator_force_scale", _R(-10.0, 10.0)),
     (r"actuator_stuck", ("bool",)),
     (r"actuator_stuck_force", _R(-1e9, 1e9)),
     (r"actuator_fault_delay", _R(0.0, 10.0)),
+    # the load cell (the plant's actuator_force output): forces in N
+    (r"loadcell_fault_(start|end)", _R(0.0, 1e6)),
+    (r"loadcell_(stuck|dropout)", ("bool",)),
+    (r"loadcell_(stuck_value|bias)", _R(-1e9, 1e9)),     # N
+    (r"loadcell_drift_rate", _R(-1e9, 1e9)),             # N/s
+    (r"loadcell_gain_error", _R(-100.0, 100.0)),
+    (r"loadcell_(noise_rms|saturation|spike_size)", _R(0.0, 1e9)),   # N, 0: none
+    (r"loadcell_spike_rate", _R(0.0, 1e6)),              # 1/s
     # estimator
     (r"observer", ("enum", ("modified", "acceleration"))),
     (r"known", ("known",)),
@@ -81,6 +91,10 @@ PARAMETER_RULES: list[tuple[str, tuple]] = [
     (r"health_false_alarm_probability", _R(0.0, 0.5, lo_open=True, hi_open=True)),
     (r"health_max_refused", ("int", 1, 1_000_000)),
     (r"health_nis_inflation", _R(1.0, 1e3)),
+    (r"isolation", ("bool",)),
+    (r"isolation_detect_level|isolation_alarm_level", _R(0.0, 1e12, lo_open=True)),
+    (r"isolation_ratio", _R(1.0, 1e12, lo_open=True)),
+    (r"isolation_hold_steps", ("int", 1, 1_000_000)),
     # controller
     (r"C_c", _R(0.0, 1e3, lo_open=True)),
     (r"a", _R(0.0, 1e3, lo_open=True)),
@@ -92,6 +106,8 @@ PARAMETER_RULES: list[tuple[str, tuple]] = [
     (r"stroke_limit|stroke_alarm", _R(0.0, 100.0)),      # m, 0: unlimited / off
     (r"surface_alarm", _R(0.0, 1e6)),                    # m/s, 0: off
     (r"ramp_time|hold_time", _R(0.0, 60.0)),             # s
+    (r"bridge_time", _R(0.0, 1.0)),                      # s, 0: the first refusal is a fault
+    (r"recovery_time", _R(0.0, 600.0)),                  # s, 0: the safe mode latches
     (r"safe_damping_ratio", _R(0.0, 10.0)),
     (r"allow_unstable|use_health|supervise", ("bool",)),
     # ground motion (the record file itself is checked by its reader)
@@ -115,12 +131,15 @@ INPUT_RANGES = {
     "est_hysteretic_state_3": 10.0,
     "est_k_3": 1e12, "est_alpha": 1.0,
     "health_alarm": 1.0, "safe_mode_reset": 1.0,
+    "sensor_failed_1": 1.0, "sensor_failed_2": 1.0, "sensor_failed_3": 1.0,
+    "sensor_failed_4": 1.0,
 }
 #: inputs that must also be positive (True) or non-negative (False). est_k_3 may be 0: a
 #: master that starts its connectors at 0 (fmpy's SSP runner) feeds 0 before the first
 #: estimate arrives
 INPUT_POSITIVE = {"est_k_3": False, "est_alpha": False, "health_alarm": False,
-                  "safe_mode_reset": False}
+                  "safe_mode_reset": False, "sensor_failed_1": False, "sensor_failed_2": False,
+                  "sensor_failed_3": False, "sensor_failed_4": False}
 
 
 class InputRefused(ValueError):
@@ -206,6 +225,22 @@ class InputGuard:
             v = float(getattr(s, name))
             if not (abs(v) <= bound) or (positive is True and not v > 0) or (
                     positive is False and v < 0):           # NaN fails the first test
+                report = getattr(s, "input_refused", None)
+                if report is not None:
+                    report(name, v)
+                return name, v
+        return None
+
+    def bad_except(self, *skipped: str):
+        """:meth:`bad` over every input but those ``skipped`` (e.g. sensors isolated as
+        failed, whose readings are no longer used)."""
+        s = self.slave
+        for name, bound, positive in self.checks:
+            if name in skipped:
+                continue
+            v = float(getattr(s, name))
+            if not (abs(v) <= bound) or (positive is True and not v > 0) or (
+                    positive is False and v < 0):
                 report = getattr(s, "input_refused", None)
                 if report is not None:
                     report(name, v)

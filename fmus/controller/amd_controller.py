@@ -61,7 +61,7 @@ class AmdController(Fmi2Slave):
         "est_k_3", "est_alpha", "a_g", "health_alarm", "safe_mode_reset", "actuator_force")
     state_attributes = ("_ctrl", "_out", "_x", "saturation", "saturated_steps", "_derived",
                         "_safe", "_valid", "safe_mode", "safe_mode_reason", "safe_mode_at",
-                        "_input_logged")
+                        "safe_mode_recoveries")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -89,7 +89,6 @@ class AmdController(Fmi2Slave):
         declare_safety_ports(self, core, surface=True, stroke_source="estimated ",
                              release=core.supervisor.SAFE_MODE_FOR_GAINS["default"])
         self._safe = None
-        self._input_logged = False
         self._input_names = ([n for n, _, _ in _STATE_INPUTS]
                              + ["est_k_3", "est_alpha", "a_g", "health_alarm", "safe_mode_reset"])
         self._valid = np.zeros(len(self._input_names))
@@ -138,7 +137,6 @@ class AmdController(Fmi2Slave):
             raise refuse_design(self, "the zero-dynamics analysis of these gains", exc) from None
         self.saturated_steps = 0
         self._safe = SafeMode(self, core, model.damper)
-        self._input_logged = False
         for j, name in enumerate(self._input_names):
             self._valid[j] = float(getattr(self, name))
         self._derived["effective_top_mass"] = self._ctrl.m_eff
@@ -151,15 +149,16 @@ class AmdController(Fmi2Slave):
             self.log(f"{self.instance_name}: running with unstable gains: "
                      f"{self._ctrl.instability_message()}", Fmi2Status.warning)
 
-    def _inputs(self, t):
+    def _inputs(self, t, dt):
         """The inputs, each replaced by its last valid value if refused (documented hold);
-        a refusal is logged with the variable and value and sends the loop to safe mode."""
+        a refusal is logged with the variable and value and, once the gap is longer than
+        bridge_time, sends the loop to safe mode (amd_controller_ports.SafeMode)."""
         valid = self._valid
         bad = self._guard.bad()
         if bad is None:
             for j, name in enumerate(self._input_names):
                 valid[j] = getattr(self, name)
-            self._input_logged = False
+            self._safe.inputs_valid()
             return
         guard = self._guard
         for j, (name, bound, positive) in enumerate(guard.checks):
@@ -167,12 +166,7 @@ class AmdController(Fmi2Slave):
             if abs(v) <= bound and not (positive is True and not v > 0) and not (
                     positive is False and v < 0):
                 valid[j] = v
-        message = guard.message(*bad)
-        self._safe.supervisor.flag(core.supervisor.REASON_INPUT, message)
-        if not self._input_logged:
-            self.log(f"{self.instance_name}: t={t:.6g} s: {message}; its last valid value is "
-                     "held (logged once per run of refusals)", Fmi2Status.warning)
-            self._input_logged = True
+        self._safe.input_refused(self, t, dt, guard.message(*bad), "its last valid value is held")
 
     def step(self, current_time, step_size):
         valid = self._valid
@@ -181,12 +175,12 @@ class AmdController(Fmi2Slave):
         if inputs is not None and core.control.admit_inputs(inputs, self._lo, self._hi, valid,
                                                              x, self._dest):
             # the common case (InputGuard.bad() is None): valid and x written by the check
-            self._input_logged = False
+            self._safe.inputs_valid()
             load_cell = inputs[-1]
         else:
             if inputs is not None:     # the guard and the hold read the attributes
                 self.__dict__.update(zip(self.direct_inputs, inputs.tolist()))
-            self._inputs(current_time)
+            self._inputs(current_time, step_size)
             for j, (name, i, _) in enumerate(_STATE_INPUTS):
                 x[i] = valid[j]
             load_cell = float(self.actuator_force)

@@ -48,6 +48,13 @@ _STATE_PORTS = (
     + [("est_damper_velocity", "m/s", "estimated dx_4/dt")]
     + [(f"est_hysteretic_state_{i}", "1", f"estimated z_{i}") for i in (1, 2, 3)]
 )
+#: the damper's end-stops, named and valued as the plant's (amd_plant._ACTUATOR_PARAMETERS)
+_END_STOPS = (
+    ("stroke_max", "m", 0.0, "end-stops at |x_4| = stroke_max in the filter's model "
+                             "(0: none; the plant's value)"),
+    ("k_stop", "N/m", 5e8, "stiffness of the end-stops beyond stroke_max (the plant's)"),
+    ("c_stop", "N.s/m", 3e6, "damping of the end-stops beyond stroke_max (the plant's)"),
+)
 _PARAMETER_UNITS = {"k_1": "N/m", "k_2": "N/m", "k_3": "N/m", "alpha": "1", "A": "1",
                     "beta": "1", "gamma": "1"}
 _SETTINGS = (
@@ -74,13 +81,14 @@ class AmdEstimator(Fmi2Slave):
 
     description = ("Modified (eq. 18 pseudo-observation) or acceleration-only UKF estimating "
                    "the states and k_1..k_3, alpha, A, beta, gamma of the Bouc-Wen frame")
-    buffer_attributes = ("_out", "_alarm")     # amd_fmi: outputs written in place
+    buffer_attributes = ("_out", "_alarm", "_isolation_out")     # amd_fmi: outputs written in place
     direct_inputs = _INPUTS
     refusal_action = ("prediction only (the measurement dropped, a_g and U at their last "
                       "valid values)")
     state_attributes = ("_ukf", "_first", "_previous_inputs", "_out", "_acc", "health",
                         "health_steps", "health_seen", "_monitor", "_alarm", "health_reason",
-                        "health_alarm_reason", "_alarm_at", "_refused_logged", "_failed_outputs")
+                        "health_alarm_reason", "_alarm_at", "_refused_logged", "_failed_outputs",
+                        "_isolation", "failed_sensors", "_isolation_out", "_failed_logged")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -149,9 +157,51 @@ class AmdEstimator(Fmi2Slave):
                  "probability per window of the chi-square bound"),
                 ("health_nis_inflation", float, "1", hs.nis_inflation,
                  "the NIS bound is this factor times the chi-square quantile"),
-                ("health_max_refused", int, None, hs.max_refused,
-                 "consecutive steps with refused measurements before health_alarm")):
+                # 51 (not the core's 20): the alarm at the first step of a gap longer than
+                # the controllers' bridge_time = 0.05 s at 1 kHz, the step they flag it too
+                ("health_max_refused", int, None, 51,
+                 "consecutive steps with refused measurements before health_alarm (51: a "
+                 "gap longer than the controllers' bridge_time = 0.05 s at 1 kHz)")):
             self.port(name, PARAMETER, kind, unit=unit, start=value, description=text)
+        # the damper's end-stops (the plant's, so that impacts are in the filter's model)
+        for name, unit, value, text in _END_STOPS:
+            self.port(name, PARAMETER, float, unit=unit, start=value, description=text)
+        # sensor-fault isolation (the core's isolation module; docs/safety.md)
+        iso = core.IsolationSettings()
+        for name, kind, unit, value, text in (
+                ("isolation", bool, None, iso.enabled,
+                 "isolate a failed accelerometer with a bank of reduced UKFs and continue "
+                 "without it (timing end or replay; else off)"),
+                ("isolation_detect_level", float, "1", iso.detect_level,
+                 "windowed mean NIS per measurement above which the bank runs"),
+                ("isolation_ratio", float, "1", iso.isolation_ratio,
+                 "the filter without sensor j must be this much more consistent than "
+                 "every other to isolate j"),
+                ("isolation_hold_steps", int, None, iso.hold_steps,
+                 "consecutive steps an isolation (or an unexplained inconsistency) must hold"),
+                ("isolation_alarm_level", float, "1", iso.alarm_level,
+                 "windowed mean NIS per measurement above which an inconsistency no single "
+                 "sensor explains is the innovation alarm (with isolation)")):
+            self.port(name, PARAMETER, kind, unit=unit, start=value, description=text)
+        self.failed_sensors = 0
+        self.port("failed_sensors", OUTPUT, int, start=0, depends_on=(),
+                  description="bit j-1 set: accelerometer j isolated as failed (1, 2, 3 floors, "
+                              "4 damper mass); the estimate continues without it")
+        # isolation_statistic, failed_sensor_at, sensor_failed_1..4 (Reals: a master moves
+        # Reals, so a controller with its own filter takes these by name, as health_alarm)
+        self._isolation_out = np.zeros(6)
+        for j, (name, unit, start, text) in enumerate((
+                ("isolation_statistic", "1", 0.0,
+                 "rho: the second-best reduced filter's windowed NIS over the best's (0 "
+                 "while the bank is idle)"),
+                ("failed_sensor_at", "s", -1.0, "time the failed sensor was isolated (-1: "
+                                                "none)"),
+                *((f"sensor_failed_{i}", "1", 0.0,
+                   f"1 once accelerometer {i} ({label}) is isolated as failed, else 0")
+                  for i, label in enumerate(("floor 1", "floor 2", "floor 3", "damper mass"),
+                                            start=1)))):
+            self.port(name, OUTPUT, unit=unit, start=start, description=text,
+                      source=("_isolation_out", j), depends_on=())
         self._alarm = np.zeros(3)           # health_alarm, nis_statistic, health_alarm_at
         for j, (name, text) in enumerate((
                 ("health_alarm", "1 while a health test fails (health_reason says which), "
@@ -178,12 +228,17 @@ class AmdEstimator(Fmi2Slave):
         self._acc_view = None      # bind_input_buffer
         self._timing_end = True
         self._ukf = None
+        self._isolation = None
+        self._failed_logged = 0
         self._first = True
         self._acc = np.zeros(4)
 
     def initialize(self):
         check_parameters(self)
         model = model_from_parameters(self, core, per_story_boucwen=False)
+        model = model._replace(damper=core.DamperParameters(
+            model.damper.m_a, model.damper.k_a, model.damper.c_a, float(self.stroke_max),
+            float(self.k_stop), float(self.c_stop)).validate())
         self._alarm[:] = (0.0, 0.0, -1.0)
         self.health_reason = self.health_alarm_reason = 0
         self._refused_logged = False
@@ -206,6 +261,17 @@ class AmdEstimator(Fmi2Slave):
             max_refused=int(self.health_max_refused)),
             nominal=[self._ukf.nominal[p] for p in core.PARAMETER_NAMES],
             n_exponent=model.structure.n)
+        self._isolation = core.SensorIsolation(self._ukf, core.IsolationSettings(
+            enabled=bool(self.isolation) and self.measurement_timing != "start",
+            window_steps=int(self.health_window),
+            detect_level=float(self.isolation_detect_level),
+            isolation_ratio=float(self.isolation_ratio),
+            hold_steps=int(self.isolation_hold_steps),
+            alarm_level=float(self.isolation_alarm_level),
+            max_missing_steps=int(self.health_max_refused) - 1))
+        self.failed_sensors = 0
+        self._failed_logged = 0
+        self._isolation_out[:] = (0.0, -1.0, 0.0, 0.0, 0.0, 0.0)
         self._first = True
         self._timing_end = self.measurement_timing == "end"
         self._previous_inputs = (0.0, 0.0)
@@ -244,14 +310,13 @@ class AmdEstimator(Fmi2Slave):
                 and abs(U) <= _U_RANGE):
             # the common case: every input admissible (InputGuard.bad() is None), timing end
             self._refused_logged = False
-            ukf = self._ukf
-            dof = ukf.n_acc + (3 if ukf.n_z and ukf._has_z else 0)
+            dof = self._ukf.dof
             if view is not None:
                 acc = self._acc_view
             else:
                 acc = self._acc
                 acc[0], acc[1], acc[2], acc[3] = a1, a2, a3, a4
-            ukf.step(acc, a_g, U, step_size)
+            self._isolation.step(acc, a_g, U, step_size)
             self._finish(current_time, step_size, dof, None)
             return
         if view is not None:      # the guard and the general path read the attributes
@@ -266,6 +331,10 @@ class AmdEstimator(Fmi2Slave):
         acc[3] = self.measured_damper_acceleration
         a_g, U = float(self.a_g), float(self.U)
         bad = self._guard.bad()
+        failed = self._isolation.mask
+        if bad is not None and failed and bad[0] == _INPUTS[self._isolation.isolated]:
+            acc[self._isolation.isolated] = np.nan      # an isolated sensor: no longer read
+            bad = self._guard.bad_except(bad[0])
         if bad is not None:
             # documented behaviour: a non-finite or out-of-range input is dropped like a
             # missing measurement (prediction only with the last valid a_g, U; flag 8)
@@ -285,18 +354,18 @@ class AmdEstimator(Fmi2Slave):
         else:
             self._refused_logged = False
         ukf = self._ukf
-        dof = ukf.n_acc + (3 if ukf.n_z and ukf.z_pseudo is not None else 0)
+        dof = ukf.dof
         timing = self.measurement_timing
         ukf.health = 0
         if timing == "end":
-            ukf.step(acc, a_g, U, step_size)
+            self._isolation.step(acc, a_g, U, step_size)
         elif timing == "start":
             if not self._first:          # t_0: the structure is at rest and known
                 ukf.correct(acc, *self._previous_inputs)
             ukf.propagate(a_g, U, step_size)
             self._previous_inputs = (a_g, U)
         elif not self._first:            # replay; at t_0 there is nothing to do yet
-            ukf.step(acc, a_g, U, step_size)
+            self._isolation.step(acc, a_g, U, step_size)
         self._finish(current_time, step_size, dof, bad)
 
     def _finish(self, current_time, step_size, dof, bad):
@@ -313,6 +382,24 @@ class AmdEstimator(Fmi2Slave):
         monitor = self._monitor
         j, bits = ukf.outputs_and_health(out, monitor, dof, refused,
                                          bool(health & core.HEALTH_COVARIANCE_REPAIRED))
+        isolation = self._isolation
+        if isolation.settings.enabled:
+            # with isolation, an inconsistency is a failed sensor (isolated, not an alarm)
+            # or model error in strong motion unless beyond isolation_alarm_level
+            bits &= ~core.health.ALARM_NIS
+            if isolation.deferring:      # evidence for a failed sensor is gathering
+                bits &= ~(core.health.ALARM_OUT_OF_BOUNDS | core.health.ALARM_COVARIANCE)
+            if isolation.unexplained:
+                bits |= core.health.ALARM_NIS
+            self._isolation_out[0] = isolation.ratio if isolation.active else 0.0
+            if isolation.mask != self._failed_logged:
+                self._failed_logged = self.failed_sensors = isolation.mask
+                t_iso = current_time + step_size
+                self._isolation_out[1] = t_iso
+                for i in range(4):
+                    self._isolation_out[2 + i] = float(isolation.mask >> i & 1)
+                self.log(f"{self.instance_name}: t={t_iso:.6g} s: {isolation.describe()}; "
+                         "the estimate continues without it", Fmi2Status.warning)
         self.health = health
         if health:
             self.health_steps += 1

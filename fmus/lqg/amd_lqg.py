@@ -13,11 +13,14 @@ The safe mode is the MRSMC's (docs/safety.md, ``amd_lqg_ports.SafeMode``): the
 estimator's ``health_alarm`` (the UKF watches the same four accelerometers),
 the actuator's load cell ``actuator_force``, the command, the force and the
 filter's stroke x_4 are checked; on a fault U ramps to 0 (by default fast and
-without a brake: docs/safety.md) and stays 0 until ``safe_mode_reset``. The Kalman
+without a brake: docs/safety.md) and stays 0 until ``safe_mode_reset`` (or, with
+``recovery_time`` > 0, until every check has been clean that long). The Kalman
 filter predicts with the force actually sent. Refused inputs (non-finite or
 beyond their range) are logged with their name; a refused measurement is
-not used for the filter's update (``refused_measurements``) and, like any
-refused input, sends the loop to its safe mode.
+left out of the filter's update, which then uses the other sensors (the core's
+gap update, ``refused_measurements``), a refused health_alarm or reset holds its
+last valid value, and the law runs on: only a gap longer than ``bridge_time``
+(``amd_lqg_ports.SafeMode.input_refused``) sends the loop to its safe mode.
 """
 import math
 from pathlib import Path
@@ -31,14 +34,17 @@ from amd_lqg_declare import (actuator_limit, declare_actuator_limits, declare_mo
                              model_from_parameters)
 import amd_lqg_guard
 from amd_lqg_guard import InputGuard
-from amd_lqg_ports import (SafeMode, check_ruled_parameters, count_saturation,
-                           declare_limit_ports, declare_safety_ports, refuse_design)
+from amd_lqg_ports import (FAILED_SENSOR_INPUTS, SafeMode, check_ruled_parameters,
+                           count_saturation, declare_limit_ports,
+                           declare_safety_ports, failed_mask, refuse_design)
 
 core = import_core(Path(__file__).parent, "amd_lqg_physics")
 
 #: s, the longest communication step a design is made for (its own refusal; 1 Hz control
 #: of a building with a 0.5 s first period is already meaningless)
 _MAX_DESIGN_STEP = 1.0
+#: what the filter does with a refused measurement (the log line of a refusal)
+_GAP_ACTION = "the filter updates on the other sensors"
 _MEASUREMENTS = ("measured_acceleration_1", "measured_acceleration_2", "measured_acceleration_3",
                  "measured_damper_acceleration")
 _WEIGHTS = (
@@ -85,10 +91,14 @@ class AmdLqg(Fmi2Slave):
     #: under amd-cosim's export library: the outputs written in place into its output
     #: buffer, the inputs read from its input buffer (amd_fmi.AmdSlave)
     buffer_attributes = ("_out",)
-    direct_inputs = _MEASUREMENTS + ("health_alarm", "safe_mode_reset", "actuator_force")
+    #: the per-step log line of a refused input (amd_fmi.AmdSlave.input_refused)
+    refusal_action = ("a measurement is left out of the filter's update, any other input held "
+                      "(bridged for bridge_time, then the safe mode)")
+    direct_inputs = (_MEASUREMENTS + ("health_alarm", "safe_mode_reset") + FAILED_SENSOR_INPUTS
+                     + ("actuator_force",))
     state_attributes = ("_ctrl", "_y", "_out", "saturation", "saturated_steps", "_derived",
                         "_safe", "safe_mode", "safe_mode_reason", "safe_mode_at",
-                        "refused_measurements", "_input_logged")
+                        "refused_measurements", "safe_mode_recoveries")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -109,7 +119,7 @@ class AmdLqg(Fmi2Slave):
                       description=f"measured absolute acceleration of {what} (from the plant's {name})")
         declare_safety_ports(self, core, surface=False, stroke_source="the filter's estimated ",
                              release=core.supervisor.SAFE_MODE_RELEASE,
-                             alarms=core.supervisor.LQG_ALARMS)
+                             alarms=core.supervisor.LQG_ALARMS, failed_sensors=True)
         self._out = np.zeros(6)
         for j, (name, unit, text) in enumerate((
                 ("U", "N", "actuator force U on the damper mass (reaction on floor 3)"),
@@ -123,16 +133,15 @@ class AmdLqg(Fmi2Slave):
         declare_limit_ports(self)
         self.refused_measurements = 0
         self.port("refused_measurements", OUTPUT, int, start=0, depends_on=(),
-                  description="steps whose measurements were refused (non-finite or out of "
-                              "range: no filter update)")
-        self._inputs = _MEASUREMENTS + ("health_alarm", "safe_mode_reset")
+                  description="steps with a refused measurement (non-finite or out of "
+                              "range: the filter updates on the other sensors)")
+        self._inputs = _MEASUREMENTS + ("health_alarm", "safe_mode_reset") + FAILED_SENSOR_INPUTS
         self._guard = InputGuard(self, self._inputs)
         # for the compiled check of the common case (core.control.admit_inputs): the guard's
         # ranges, the admitted values, where the measurements go (y)
         self._lo, self._hi = self._guard.bounds()
         self._valid = np.zeros(len(self._inputs))
         self._dest = np.array([0, 1, 2, 3] + [-1] * (len(self._inputs) - 4), dtype=np.intp)
-        self._input_logged = False
         self._safe = None
         self._derived = {"regulator_spectral_radius": 0.0, "estimator_spectral_radius": 0.0}
         for name, text in (("regulator_spectral_radius", "max |eig(A_d - B_d K)|"),
@@ -159,7 +168,6 @@ class AmdLqg(Fmi2Slave):
                 raise
             raise refuse_design(self, "the LQG design (Riccati equations)", exc) from None
         self._safe = self._ctrl.safe = SafeMode(self, core, model.damper)
-        self._input_logged = False
         d = self._ctrl.design
         self._derived["regulator_spectral_radius"] = float(np.max(np.abs(d.regulator_poles)))
         self._derived["estimator_spectral_radius"] = float(np.max(np.abs(d.estimator_poles)))
@@ -167,16 +175,12 @@ class AmdLqg(Fmi2Slave):
         self.refused_measurements = 0
         self._out[:] = 0.0
 
-    def _refused(self, t, bad) -> None:
-        """A refused input: logged with its name (once per run of refusals), safe mode."""
-        message = self._guard.message(*bad)
-        self._safe.supervisor.flag(core.supervisor.REASON_INPUT, message)
-        if not self._input_logged:
-            self.log(f"{self.instance_name}: t={t:.6g} s: {message}; "
-                     + ("the filter is not updated" if bad[0] in _MEASUREMENTS
-                        else "its last valid value is held") + " (logged once per run of refusals)",
-                     Fmi2Status.warning)
-            self._input_logged = True
+    def _refused(self, t, dt, bad) -> None:
+        """A refused input: bridged for bridge_time, then the safe mode; logged with its
+        name once per run of refusals (amd_lqg_ports.SafeMode.input_refused)."""
+        self._safe.input_refused(self, t, dt, self._guard.message(*bad),
+                                 _GAP_ACTION if bad[0] in _MEASUREMENTS else "its last valid "
+                                 "value is held")
 
     def step(self, current_time, step_size):
         c = self._ctrl
@@ -187,9 +191,10 @@ class AmdLqg(Fmi2Slave):
         if inputs is not None and core.control.admit_inputs(inputs, self._lo, self._hi,
                                                              self._valid, self._y, self._dest):
             # the common case (InputGuard.bad() is None): y written by the check
-            self._input_logged = False
+            self._safe.inputs_valid()
             valid = self._valid
             c.alarm, c.reset = valid[4], valid[5]
+            self._safe.sensors_failed(c, failed_mask(valid[6:10]), current_time)
             self._finish_step(current_time, step_size, inputs[-1])
             return
         if inputs is not None:         # the guard and the hold read the attributes
@@ -200,18 +205,20 @@ class AmdLqg(Fmi2Slave):
         y[2] = self.measured_acceleration_3
         y[3] = self.measured_damper_acceleration
         alarm, reset = float(self.health_alarm), float(self.safe_mode_reset)
-        bad = self._guard.bad()
+        self._safe.take_failed_flags(self, c, current_time)
+        failed = self._safe.failed_readings(_MEASUREMENTS)
+        bad = self._guard.bad_except(*failed) if failed else self._guard.bad()
         if bad is not None:
-            self._refused(current_time, bad)
+            self._refused(current_time, step_size, bad)
             for j, (name, bound, _) in enumerate(self._guard.checks[:4]):
                 if not abs(y[j]) <= bound:
-                    y[j] = math.nan          # the core's refusal: no update, counted
+                    y[j] = math.nan          # the core's refusal: not in the update, counted
             if 0.0 <= alarm <= 1.0:
                 c.alarm = alarm
             if 0.0 <= reset <= 1.0:
                 c.reset = reset
         else:
-            self._input_logged = False
+            self._safe.inputs_valid()
             c.alarm, c.reset = alarm, reset
         self._finish_step(current_time, step_size, float(self.actuator_force))
 

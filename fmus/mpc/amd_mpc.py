@@ -11,9 +11,9 @@ default); the command is held between two solves. The QP is built at initialisat
 iterations; a failed solve (or the iteration limit) is a logged warning and the previous
 plan, shifted by one period.
 
-The safe mode, the load cell and the input guard are the LQG's (docs/safety.md,
-``amd_mpc_ports.SafeMode``). Needs the ``daqp`` package in the host's Python
-(docs/interoperability.md).
+The safe mode, the load cell, the input guard and the bridging of a refused measurement
+for ``bridge_time`` are the LQG's (docs/safety.md, ``amd_mpc_ports.SafeMode``). Needs the
+``daqp`` package in the host's Python (docs/interoperability.md).
 """
 import math
 from pathlib import Path
@@ -27,13 +27,16 @@ from amd_mpc_declare import (actuator_limit, declare_actuator_limits, declare_mo
                              model_from_parameters)
 import amd_mpc_guard
 from amd_mpc_guard import InputGuard
-from amd_mpc_ports import (SafeMode, check_ruled_parameters, count_saturation,
-                           declare_limit_ports, declare_safety_ports, refuse_design)
+from amd_mpc_ports import (FAILED_SENSOR_INPUTS, SafeMode, check_ruled_parameters,
+                           count_saturation, declare_limit_ports,
+                           declare_safety_ports, failed_mask, refuse_design)
 
 core = import_core(Path(__file__).parent, "amd_mpc_physics")
 
 #: s, the longest communication step a design is made for
 _MAX_DESIGN_STEP = 1.0
+#: what the filter does with a refused measurement (the log line of a refusal)
+_GAP_ACTION = "the filter updates on the other sensors"
 _MEASUREMENTS = ("measured_acceleration_1", "measured_acceleration_2", "measured_acceleration_3",
                  "measured_damper_acceleration")
 #: the design's parameters: (name, unit or int, description)
@@ -73,10 +76,14 @@ class AmdMpc(Fmi2Slave):
                    "and stroke limits as constraints, on the linearised frame and a steady-state "
                    "Kalman filter of the four measured absolute accelerations")
     buffer_attributes = ("_out",)
-    direct_inputs = _MEASUREMENTS + ("health_alarm", "safe_mode_reset", "actuator_force")
+    #: the per-step log line of a refused input (amd_fmi.AmdSlave.input_refused)
+    refusal_action = ("a measurement is left out of the filter's update, any other input held "
+                      "(bridged for bridge_time, then the safe mode)")
+    direct_inputs = (_MEASUREMENTS + ("health_alarm", "safe_mode_reset") + FAILED_SENSOR_INPUTS
+                     + ("actuator_force",))
     state_attributes = ("_ctrl", "_y", "_out", "saturation", "saturated_steps", "_derived",
                         "_safe", "safe_mode", "safe_mode_reason", "safe_mode_at",
-                        "refused_measurements", "_input_logged", "solve_status",
+                        "refused_measurements", "safe_mode_recoveries", "solve_status",
                         "solve_iterations", "failed_solves", "_failed_logged")
 
     def __init__(self, **kwargs):
@@ -102,7 +109,7 @@ class AmdMpc(Fmi2Slave):
                       description=f"measured absolute acceleration of {what} (from the plant's {name})")
         declare_safety_ports(self, core, surface=False, stroke_source="the filter's estimated ",
                              release=core.supervisor.SAFE_MODE_RELEASE,
-                             alarms=core.supervisor.MPC_ALARMS)
+                             alarms=core.supervisor.MPC_ALARMS, failed_sensors=True)
         self._out = np.zeros(7)
         for j, (name, unit, text) in enumerate((
                 ("U", "N", "actuator force U on the damper mass (reaction on floor 3)"),
@@ -119,8 +126,8 @@ class AmdMpc(Fmi2Slave):
         declare_limit_ports(self)
         self.refused_measurements = 0
         self.port("refused_measurements", OUTPUT, int, start=0, depends_on=(),
-                  description="steps whose measurements were refused (non-finite or out of "
-                              "range: no filter update)")
+                  description="steps with a refused measurement (non-finite or out of "
+                              "range: the filter updates on the other sensors)")
         for name, text in (
                 ("solve_status", "the QP's status at this step: 1 optimal, 0 no solve (the "
                                  "command held between two periods), < 0 DAQP's failure code "
@@ -130,12 +137,11 @@ class AmdMpc(Fmi2Slave):
             setattr(self, name, 0)
             self.port(name, OUTPUT, int, start=0, depends_on=(), description=text)
         self._failed_logged = False
-        self._inputs = _MEASUREMENTS + ("health_alarm", "safe_mode_reset")
+        self._inputs = _MEASUREMENTS + ("health_alarm", "safe_mode_reset") + FAILED_SENSOR_INPUTS
         self._guard = InputGuard(self, self._inputs)
         self._lo, self._hi = self._guard.bounds()
         self._valid = np.zeros(len(self._inputs))
         self._dest = np.array([0, 1, 2, 3] + [-1] * (len(self._inputs) - 4), dtype=np.intp)
-        self._input_logged = False
         self._safe = None
         self._derived = {"control_rate": 0.0, "regulator_spectral_radius": 0.0,
                          "estimator_spectral_radius": 0.0}
@@ -168,7 +174,7 @@ class AmdMpc(Fmi2Slave):
                 raise
             raise refuse_design(self, "the MPC design (Riccati equations)", exc) from None
         self._safe = self._ctrl.safe = SafeMode(self, core, model.damper)
-        self._input_logged = self._failed_logged = False
+        self._failed_logged = False
         c = self._ctrl
         K, d = c.mpc.K, c.mpc
         self._derived["control_rate"] = 1.0 / d.T_s
@@ -179,16 +185,12 @@ class AmdMpc(Fmi2Slave):
         self.solve_status = self.solve_iterations = 0
         self._out[:] = 0.0
 
-    def _log_refusal(self, t, bad) -> None:
-        """A refused input: logged with its name (once per run of refusals), safe mode."""
-        message = self._guard.message(*bad)
-        self._safe.supervisor.flag(core.supervisor.REASON_INPUT, message)
-        if not self._input_logged:
-            self.log(f"{self.instance_name}: t={t:.6g} s: {message}; "
-                     + ("the filter is not updated" if bad[0] in _MEASUREMENTS
-                        else "its last valid value is held") + " (logged once per run of refusals)",
-                     Fmi2Status.warning)
-            self._input_logged = True
+    def _log_refusal(self, t, dt, bad) -> None:
+        """A refused input: bridged for bridge_time, then the safe mode; logged with its
+        name once per run of refusals (amd_mpc_ports.SafeMode.input_refused)."""
+        self._safe.input_refused(self, t, dt, self._guard.message(*bad),
+                                 _GAP_ACTION if bad[0] in _MEASUREMENTS else "its last valid "
+                                 "value is held")
 
     def step(self, current_time, step_size):
         c = self._ctrl
@@ -198,8 +200,9 @@ class AmdMpc(Fmi2Slave):
         inputs = self._input_array
         if inputs is not None and core.control.admit_inputs(inputs, self._lo, self._hi,
                                                              self._valid, self._y, self._dest):
-            self._input_logged = False          # the common case: y written by the check
+            self._safe.inputs_valid()           # the common case: y written by the check
             c.alarm, c.reset = self._valid[4], self._valid[5]
+            self._safe.sensors_failed(c, failed_mask(self._valid[6:10]), current_time)
             self._finish_step(current_time, step_size, inputs[-1])
             return
         if inputs is not None:
@@ -208,15 +211,17 @@ class AmdMpc(Fmi2Slave):
         for j, name in enumerate(_MEASUREMENTS):
             y[j] = getattr(self, name)
         alarm, reset = float(self.health_alarm), float(self.safe_mode_reset)
-        bad = self._guard.bad()
+        self._safe.take_failed_flags(self, c, current_time)
+        failed = self._safe.failed_readings(_MEASUREMENTS)
+        bad = self._guard.bad_except(*failed) if failed else self._guard.bad()
         if bad is None:
-            self._input_logged = False
+            self._safe.inputs_valid()
             c.alarm, c.reset = alarm, reset
         else:
-            self._log_refusal(current_time, bad)
+            self._log_refusal(current_time, step_size, bad)
             for j, (_, bound, _) in enumerate(self._guard.checks[:4]):
                 if not abs(y[j]) <= bound:
-                    y[j] = math.nan          # the core's refusal: no update, counted
+                    y[j] = math.nan          # the core's refusal: not in the update, counted
             c.alarm = alarm if 0.0 <= alarm <= 1.0 else c.alarm
             c.reset = reset if 0.0 <= reset <= 1.0 else c.reset
         self._finish_step(current_time, step_size, float(self.actuator_force))

@@ -8,7 +8,8 @@ inputs taken by name from what the system offers (docs/controllers.md):
   ``actuator_force`` (N, the force applied over the last step);
 * ``a_g`` (m/s2), the ground acceleration;
 * the estimator's outputs ``est_*`` (their units as the estimator declares
-  them) and its health alarm ``health_alarm`` (Real, 0 or 1).
+  them), its health alarm ``health_alarm`` (Real, 0 or 1) and its failed-sensor flags
+  ``sensor_failed_1..4`` (Real, 0 or 1: accelerometer i isolated, docs/safety.md).
 
 Only Real signals are offered: the master moves Reals between the FMUs
 (``fmi_host.FmuInstance.bind``). A port declared without a unit (as
@@ -40,6 +41,8 @@ PLANT_OFFERS = ("measured_acceleration_1", "measured_acceleration_2", "measured_
                 "measured_damper_acceleration", "actuator_force")
 ESTIMATOR_PREFIX = "est_"
 ESTIMATOR_HEALTH = "health_alarm"
+#: the estimator's failed-sensor flags sensor_failed_1..4 (Real, 0 or 1: its isolation bank)
+ESTIMATOR_FAILED = "sensor_failed_"
 #: the master's reset of the controller's safe mode: left at 0 (never reset) in a run
 SAFETY_LEFT_AT_START = ("controller.safe_mode_reset",)
 #: outputs of the system a controller might ask for that the master cannot connect (not Real)
@@ -100,7 +103,7 @@ def offered(fmus: dict[str, Path]) -> dict[str, tuple[str, Port]]:
     out["a_g"] = ("ground_motion.a_g", Port("a_g", "output", "Real", "m/s2"))
     for name, p in ports(fmus["estimator"]).items():
         if p.causality == "output" and p.type == "Real" and (
-                name.startswith(ESTIMATOR_PREFIX) or name == ESTIMATOR_HEALTH):
+                name.startswith((ESTIMATOR_PREFIX, ESTIMATOR_FAILED)) or name == ESTIMATOR_HEALTH):
             out[name] = (f"estimator.{name}", p)
     return out
 

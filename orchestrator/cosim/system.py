@@ -25,13 +25,16 @@ PLANT_RECORD = (
     + [f"story_force_{i}" for i in (1, 2, 3)]
     + ["energy_input", "energy_actuator", "energy_kinetic", "energy_elastic",
        "energy_viscous", "energy_hysteretic", "energy_endstop"]
-    + ["actuator_force", "endstop_force"]
+    + ["actuator_force", "applied_force", "endstop_force"]
 )
-#: recorded at every step in the closed-loop runs (metrics, Table 3, Figs. 8-12)
+#: recorded at every step in the closed-loop runs (metrics, Table 3, Figs. 8-12);
+#: actuator_force is the load cell's reading, applied_force the force that acted (the
+#: force metrics')
 PLANT_LOOP_RECORD = ([f"displacement_{i}" for i in (1, 2, 3)] + ["damper_stroke"]
                      + [f"abs_acceleration_{i}" for i in (1, 2, 3)]
                      + [f"interstory_drift_{i}" for i in (1, 2, 3)]
-                     + ["damper_velocity", "actuator_force", "endstop_force"])
+                     + ["damper_velocity", "actuator_force", "applied_force",
+                        "endstop_force"])
 #: read once, at the end of a run
 PLANT_FINAL = ["energy_input", "energy_actuator", "energy_kinetic", "energy_elastic",
                "energy_viscous", "energy_hysteretic", "energy_endstop"]
@@ -42,7 +45,8 @@ ESTIMATOR_RECORD = ([f"est_{n}" for n in STATE_NAMES] + [f"est_{p}" for p in PAR
 CONTROLLER_RECORD = ["U", "sliding_surface", "tracking_error", "reference_displacement_3",
                      "reference_stroke", "U_unlimited", "safe_mode"]
 #: counters read once at the end of a closed-loop run
-ESTIMATOR_FINAL = ["health_steps", "health_seen", "health_alarm_at", "health_alarm_reason"]
+ESTIMATOR_FINAL = ["health_steps", "health_seen", "health_alarm_at", "health_alarm_reason",
+                   "failed_sensors", "failed_sensor_at"]
 CONTROLLER_FINAL = ["saturated_steps", "safe_mode", "safe_mode_at", "safe_mode_reason"]
 
 #: controller inputs fed by the estimator (same names on both sides)

@@ -17,7 +17,7 @@ from ..records.intensity import SCALES
 
 #: the controller's safe mode per case (scenario.safety_metrics), columns of the table
 SAFETY_COLUMNS = ("safe_mode", "safe_mode_at_s", "safe_mode_reason", "health_alarm_at_s",
-                  "health_alarm_reason")
+                  "health_alarm_reason", "sensor_isolated", "sensor_isolated_at_s")
 #: plant outputs the criteria need beyond what every run records
 CRITERIA_RECORD = {"plant": ([f"interstory_drift_{i}" for i in (1, 2, 3)]
                              + [f"abs_acceleration_{i}" for i in (1, 2, 3)]

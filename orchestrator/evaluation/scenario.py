@@ -171,7 +171,9 @@ def strategy_metrics(res: Results, strategy: str, step: float, weight_N: float |
         m["final_stroke_m"] = float(np.max(np.abs(stroke[-max(1, int(round(1.0 / step))):])))
         m["peak_endstop_force_N"] = float(np.max(np.abs(res["plant.endstop_force"])))
     if STRATEGIES.get(strategy) == "amd":
-        U_applied = res["plant.actuator_force"]
+        # the force that acted (not the load cell's reading, actuator_force, which a
+        # load-cell fault corrupts and a dropout makes NaN)
+        U_applied = res["plant.applied_force"]
         power = U_applied * res["plant.damper_velocity"]
         m["peak_applied_force_N"] = float(np.max(np.abs(U_applied)))
         m["peak_power_W"] = float(np.max(np.abs(power)))
@@ -232,6 +234,12 @@ def safety_metrics(final: dict) -> dict:
         if "estimator.health_alarm_reason" in final:       # which of its tests failed first
             bits = int(final["estimator.health_alarm_reason"])
             out["health_alarm_reason"] = health.describe_alarm(bits) if at >= 0 else None
+    if "estimator.failed_sensor_at" in final:         # the isolation bank's verdict
+        at = float(final["estimator.failed_sensor_at"])
+        out["sensor_isolated_at_s"] = round(at, 9) if at >= 0 else None
+        mask = int(final["estimator.failed_sensors"])
+        out["sensor_isolated"] = (", ".join(f"sensor{j + 1}" for j in range(4) if mask >> j & 1)
+                                  if at >= 0 else None)
     if "plant.faults_acted" in final:
         out["faults_acted"] = faults.describe_flags(int(final["plant.faults_acted"]))
     return out
@@ -240,8 +248,10 @@ def safety_metrics(final: dict) -> dict:
 def divergence_monitor(names: list[str], limit: float = DIVERGENCE_DRIFT):
     """Stop a run once an interstory drift exceeds ``limit`` or the plant goes non-finite."""
     cols = [names.index(f"interstory_drift_{i}") for i in (1, 2, 3)]
-    # an injected sensor dropout makes a measured value NaN by design: not a divergence
-    response = [j for j, n in enumerate(names) if not n.startswith("measured_")]
+    # an injected sensor or load-cell dropout makes a measured value (measured_*, the load
+    # cell's actuator_force) NaN by design: not a divergence
+    response = [j for j, n in enumerate(names)
+                if not n.startswith("measured_") and n != "actuator_force"]
 
     def monitor(k, data):
         row = data["plant"][k]
@@ -337,6 +347,14 @@ def start_values(scenario: Scenario, strategy: str, allow_unstable: bool,
            "ground_motion": {**base.get("ground_motion", {}), "pga": scenario.pga,
                              **scenario.sets.get("ground_motion", {})},
            }
+    # the estimator's model has the plant's end-stops: an impact is part of the structure,
+    # not an inconsistency of the sensors (docs/safety.md, isolation)
+    stops = {k: out["plant"][k] for k in ("stroke_max", "k_stop", "c_stop") if k in out["plant"]}
+    out["estimator"] = {**stops, **out["estimator"]}
+    if wiring is not None and "sensor_failed_4" in wiring.sources:
+        # the controller reads the damper mass's accelerometer too: the estimator watches it
+        # (its isolation bank covers every sensor the controller uses); --set overrides
+        out["estimator"] = {"use_damper_acceleration": True, **out["estimator"]}
     # the load-cell check assumes the plant's actuator (delay, lag, force limit)
     load_cell = {k: out["plant"][k] for k in LOAD_CELL_PARAMETERS if k in out["plant"]}
     sets = scenario.sets.get("controller", {})

@@ -195,9 +195,11 @@ def report_blocks(metrics: dict) -> list[tuple]:
         b.append(("h", 2, "Faults and safe mode"))
         b.append(("p", "Injected (active strategies only): "
                   + (", ".join(sc.get("faults") or []) or "none") + "."))
-        b.append(("table", ["strategy", "faults that acted", "estimator alarm at", "safe mode",
-                            "at", "reason"],
+        b.append(("table", ["strategy", "faults that acted", "sensor isolated", "estimator alarm at",
+                            "safe mode", "at", "reason"],
                   [[label(n), ", ".join(r.get("faults_acted") or []) or "none",
+                    "-" if r.get("sensor_isolated_at_s") is None
+                    else f"{r['sensor_isolated']} at {r['sensor_isolated_at_s']:.3f} s",
                     "-" if r.get("health_alarm_at_s") is None else f"{r['health_alarm_at_s']:.3f} s",
                     "yes" if r["safe_mode"] else "no",
                     "-" if r["safe_mode_at_s"] is None else f"{r['safe_mode_at_s']:.3f} s",
