@@ -112,10 +112,11 @@ def test_the_readme_tour_runs_as_written(tmp_path, fmu_dir):
     info, _ = json.JSONDecoder().raw_decode(out[out.index("{"):])
     omega = np.sqrt(scipy.linalg.eigh(shear_matrix(K), M_S * np.eye(3), eigvals_only=True))
     assert info["omega_rad_s"] == pytest.approx(list(omega), rel=1e-9)
-    # run --fault: the stuck sensor seen, the safe mode after the fault's start
+    # run --fault: the stuck sensor seen, isolated after the fault's start, no safe mode
     m = json.loads((work / "results" / "fault_demo" / "metrics.json").read_text())
     amd = m["runs"]["amd"]
-    assert amd["safe_mode"] and 2.0 < amd["safe_mode_at_s"] < 2.5
+    assert amd["sensor_isolated"] == "sensor3" and 2.0 < amd["sensor_isolated_at_s"] < 2.5
+    assert not amd["safe_mode"]
     assert amd["faults_acted"] == ["sensor3"]
     # records: one line per id of the suite's catalogue
     ids = [r.id for r in catalog("p695-ff")]

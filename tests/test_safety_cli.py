@@ -27,17 +27,19 @@ def test_readme_fault_command(tmp_path):
     assert m["scenario"]["faults"] == [spec]
     r = m["runs"]["amd"]
     assert r["faults_acted"] == [spec.split(":")[0]]
-    # the fault starts at 2 s (the spec's @2s); docs/safety.md measured its detection by the
-    # estimator's health alarm at 2.004 s (5.008 s for the same fault from 5 s), and the
-    # switch in the same step: within 10 ms of the onset, and one step at most after the alarm
+    # the fault starts at 2 s (the spec's @2s); the estimator's isolation bank names the
+    # sensor (2.062 s measured, README) and the loop continues without it: no health alarm,
+    # no safe mode (without the bank: the alarm at 2.004 s and the switch in that step,
+    # tests/test_safety_fmu.py)
     start = float(spec.split("@")[1].rstrip("s"))
     assert start == 2.0
-    assert r["safe_mode"] is True and start < r["safe_mode_at_s"] <= start + 0.010, r
-    assert r["safe_mode_reason"] == "estimator health alarm"
-    assert start < r["health_alarm_at_s"] <= r["safe_mode_at_s"] <= r["health_alarm_at_s"] + 0.001
+    assert r["sensor_isolated"] == spec.split(":")[0]
+    assert start < r["sensor_isolated_at_s"] <= start + 0.5, r
+    assert r["safe_mode"] is False and r["health_alarm_at_s"] is None, r
     assert "faults_acted" not in m["runs"]["tmd"]           # faults act on active runs only
     report = (out / "report.md").read_text()
     assert "## Faults and safe mode" in report and spec in report
+    assert f"{r['sensor_isolated']} at {r['sensor_isolated_at_s']:.3f} s" in report
 
 
 @pytest.mark.parametrize("spec, text", [
