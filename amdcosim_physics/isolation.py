@@ -46,7 +46,8 @@ With e_f the windowed mean NIS per measurement of filter f over the last W steps
   filter) and leaves strong motion alone;
 * one sensor is isolated at most: after that the remaining filter is watched by the
   ``alarm_level`` test above and the health monitor's state and parameter bounds;
-* while the bank runs, for at most ``max_defer_steps`` from its start, the estimator
+* while the bank runs, for at most ``max_defer_steps`` from its start, and only while a
+  candidate gathers evidence (G > 0; or in the first ``EARLY_STEPS``), the estimator
   defers the health monitor's bound and covariance alarms (:attr:`deferring`): a
   failed sensor drives the main filter's estimate out of its bounds within
   milliseconds (a floor accelerometer stuck at 0 in strong motion: 4 ms), while the
@@ -74,6 +75,10 @@ from .parameters import ParameterError
 
 SENSOR_LABELS = ("floor 1", "floor 2", "floor 3", "damper mass")
 CAUSE_RESIDUAL, CAUSE_MISSING = 1, 2
+#: steps after the bank's start during which the bound alarms wait even without evidence:
+#: the windows of W steps take some tens of steps to show a fault (rho rose from 3 to 21
+#: in the first 6 steps of a floor accelerometer stuck at 0, tests/test_isolation_core.py)
+EARLY_STEPS = 30
 CAUSE_NAMES = {CAUSE_RESIDUAL: "its residuals (the filter without it is the only "
                                "consistent one)",
                CAUSE_MISSING: "missing readings"}
@@ -212,9 +217,13 @@ class SensorIsolation:
 
     @property
     def deferring(self) -> bool:
-        """The bank runs and has not decided, for at most max_defer_steps from its start:
-        the estimator holds back its bound and covariance alarms (module docstring)."""
-        return 0 < self._gathering <= self.settings.max_defer_steps
+        """The bank runs and has not decided, for at most max_defer_steps from its start,
+        and a candidate is gathering evidence (G > 0) or the bank started less than
+        ``EARLY_STEPS`` ago (its windows still mostly hold the readings of before): the
+        estimator holds back its bound and covariance alarms (module docstring)."""
+        n = self._gathering
+        return 0 < n <= self.settings.max_defer_steps and (n <= EARLY_STEPS
+                                                          or self.evidence > 0)
 
     @property
     def consistency(self) -> np.ndarray:
