@@ -356,3 +356,19 @@ class SensorIsolation:
         self.cause = cause
         self.active = False
         self._gathering = 0
+
+
+def health_bits(bits: int, isolation: SensorIsolation) -> int:
+    """The health monitor's alarm ``bits`` as the estimator reports them with the bank
+    (module docstring): the chi-square NIS bit replaced by the unexplained-inconsistency
+    test, the bound and covariance bits held back while the bank is deferring. Without
+    the bank (disabled) the bits are the monitor's."""
+    from .health import ALARM_COVARIANCE, ALARM_NIS, ALARM_OUT_OF_BOUNDS
+    if not isolation.settings.enabled:
+        return bits
+    bits &= ~ALARM_NIS
+    if isolation.deferring:
+        bits &= ~(ALARM_OUT_OF_BOUNDS | ALARM_COVARIANCE)
+    if isolation.unexplained:
+        bits |= ALARM_NIS
+    return bits

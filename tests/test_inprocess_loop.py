@@ -18,8 +18,10 @@ N = 2500
     {},
     {"controller": {"stroke_alarm": "0.004", "hold_time": "0.01", "ramp_time": "0.2"}},
     {"estimator": {"health_nis_inflation": "1", "health_false_alarm_probability": "0.4",
-                   "health_window": "20"}},
-], ids=["quiet", "stroke-alarm", "health-alarm"])
+                   "health_window": "20", "isolation": "false"}},
+    # with the isolation bank the NIS bit gives way to its unexplained-inconsistency level
+    {"estimator": {"isolation_alarm_level": "0.9", "isolation_detect_level": "0.5"}},
+], ids=["quiet", "stroke-alarm", "health-alarm", "unexplained-alarm"])
 def test_inprocess_loop_with_monitor_and_supervisor_equals_the_fmu_loop(fmus, elcentro_490,
                                                                          sets):
     sc = Scenario(record=elcentro_peer(), duration=N * 0.001, sets=sets,

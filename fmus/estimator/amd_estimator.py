@@ -386,11 +386,7 @@ class AmdEstimator(Fmi2Slave):
         if isolation.settings.enabled:
             # with isolation, an inconsistency is a failed sensor (isolated, not an alarm)
             # or model error in strong motion unless beyond isolation_alarm_level
-            bits &= ~core.health.ALARM_NIS
-            if isolation.deferring:      # evidence for a failed sensor is gathering
-                bits &= ~(core.health.ALARM_OUT_OF_BOUNDS | core.health.ALARM_COVARIANCE)
-            if isolation.unexplained:
-                bits |= core.health.ALARM_NIS
+            bits = core.isolation.health_bits(bits, isolation)
             self._isolation_out[0] = isolation.ratio if isolation.active else 0.0
             if isolation.mask != self._failed_logged:
                 self._failed_logged = self.failed_sensors = isolation.mask

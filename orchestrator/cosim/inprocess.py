@@ -15,8 +15,9 @@ import numpy as np
 
 from amdcosim_physics import (HEALTH_COVARIANCE_REPAIRED, HEALTH_MEASUREMENT_REFUSED,
                               PARAMETER_NAMES, RESPONSE, BoucWenUKF, HealthMonitor, HealthSettings,
-                              ObserverSettings, PlantModel, PlantSimulator, SafetySupervisor,
-                              SupervisorSettings)
+                              IsolationSettings, ObserverSettings, PlantModel, PlantSimulator,
+                              SafetySupervisor, SensorIsolation, SupervisorSettings)
+from amdcosim_physics.isolation import health_bits
 
 
 def identify_inprocess(plant: PlantModel, estimator_model: PlantModel, settings: ObserverSettings,
@@ -96,7 +97,8 @@ def closed_loop_inprocess(plant: PlantModel, controller_model: PlantModel, gains
                           stop_drift: float = np.inf, actuator=None,
                           health: HealthSettings | None = None,
                           supervisor: SupervisorSettings | None = None,
-                          use_health: bool = True) -> dict:
+                          use_health: bool = True,
+                          isolation: IsolationSettings | None = None) -> dict:
     """Plant, estimator (or the true states: ``settings=None``, the oracle), controller.
 
     U computed at step k acts on the plant over step k+1 (as in the fmpy master).
@@ -107,12 +109,15 @@ def closed_loop_inprocess(plant: PlantModel, controller_model: PlantModel, gains
     monitor runs each step on its outputs (as in the estimator FMU: ``out["health_alarm"]``),
     and with ``supervisor`` the controller's safe-mode supervisor acts on U (as in the
     controller FMU, on the health alarm too if ``use_health``): the work of the FMU loop
-    but for the FMI transport and the input guards.
+    but for the FMI transport and the input guards. With ``isolation`` the estimator's
+    sensor-isolation bank wraps the filter and its alarm bits are the estimator FMU's
+    (``amdcosim_physics.isolation.health_bits``).
     """
     from amdcosim_physics import MRSMC
     sim = PlantSimulator(plant, noise_rms=noise_rms, noise_seed=noise_seed, actuator=actuator)
     ctrl = MRSMC(controller_model, gains, force_limit, stroke_limit, allow_unstable)
     ukf = None if settings is None else BoucWenUKF(estimator_model or controller_model, settings)
+    bank = None if ukf is None or isolation is None else SensorIsolation(ukf, isolation)
     monitor = None
     if ukf is not None and health is not None:
         n = (estimator_model or controller_model).structure.n
@@ -134,13 +139,18 @@ def closed_loop_inprocess(plant: PlantModel, controller_model: PlantModel, gains
         if ukf is None:
             x_est, alpha, k3 = sim.x, alpha_true, k3_true
         else:
-            dof = ukf.n_acc + (3 if ukf.n_z and ukf.z_pseudo is not None else 0)
-            ukf.step(r[meas_sl], a_g[k], sim.U, step)   # the applied force
+            dof = ukf.dof
+            if bank is None:
+                ukf.step(r[meas_sl], a_g[k], sim.U, step)   # the applied force
+            else:
+                bank.step(r[meas_sl], a_g[k], sim.U, step)
             if monitor is not None:
                 health = ukf.health
                 _, bits = ukf.outputs_and_health(
                     est, monitor, dof, bool(health & HEALTH_MEASUREMENT_REFUSED),
                     bool(health & HEALTH_COVARIANCE_REPAIRED))
+                if bank is not None:
+                    bits = health_bits(bits, bank)
                 alarm = bits != 0
                 out["health_alarm"][k + 1] = alarm
                 x_est, alpha, k3 = est[:11], est[14], est[13]
@@ -208,6 +218,13 @@ def fmu_loop_equivalents(controller_fmu, estimator_fmu, values: dict, estimator_
                             false_alarm_probability=float(e["health_false_alarm_probability"]),
                             nis_inflation=float(e["health_nis_inflation"]),
                             max_refused=int(e["health_max_refused"]))
+    isolation = IsolationSettings(
+        enabled=truth(e["isolation"]) and e["measurement_timing"] != "start",
+        window_steps=int(e["health_window"]), detect_level=float(e["isolation_detect_level"]),
+        isolation_ratio=float(e["isolation_ratio"]),
+        hold_steps=int(e["isolation_hold_steps"]),
+        alarm_level=float(e["isolation_alarm_level"]),
+        max_missing_steps=int(e["health_max_refused"]) - 1)
     return {"health": health,
             "supervisor": supervisor_settings(c, model) if truth(c["supervise"]) else None,
-            "use_health": truth(c["use_health"])}
+            "use_health": truth(c["use_health"]), "isolation": isolation}
