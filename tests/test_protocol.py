@@ -20,6 +20,12 @@ def test_record_roles_are_disjoint_where_they_must_be():
     assert set(role_records("in-sample")) <= set(training)
 
 
+def test_every_shipped_controller_is_judged_and_says_what_it_was_trained_on():
+    from amd_cosim.controllers import CONTROLLERS
+    assert PROTOCOLS["risk"].controllers.split(",") == list(CONTROLLERS)
+    assert {key.split()[0] for key in TRAINED_ON} == set(CONTROLLERS)
+
+
 def test_stripes_cover_the_elastic_range_to_twice_ductility_eight():
     levels = np.array(sorted(STRIPE_DERIVATION))
     med = np.array([STRIPE_DERIVATION[v] for v in levels])
