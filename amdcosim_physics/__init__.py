@@ -36,6 +36,7 @@ from . import faults, health, isolation, mpc, supervisor
 from .faults import FaultInjector, parse_fault, parse_faults
 from .health import HealthMonitor, HealthSettings
 from .isolation import IsolationSettings, SensorIsolation
-from .supervisor import GapBridge, SafetySupervisor, SupervisorSettings
+from .supervisor import (GapBridge, HarmGovernor, HarmSettings, SafetySupervisor,
+                         SupervisorSettings)
 
 __all__ = [n for n in dir() if not n.startswith("_")]

@@ -431,12 +431,19 @@ class MRSMC:
     outwards than it can be stopped before ``STROKE_MARGIN`` x stroke_limit.
     Zero-dynamics modes with a damping ratio below ``min_damping`` are listed in
     :attr:`warnings`; unstable ones are refused unless ``allow_unstable``.
+    ``harm`` (:class:`~amdcosim_physics.supervisor.HarmSettings`): the do-no-harm governor
+    scales the limited U by its alpha, the reference model being its passive reference
+    (x_est[0] is then the estimate of floor 1's displacement); None: off.
     """
 
     def __init__(self, nominal: PlantModel, gains: GainSet, force_limit: float = math.inf,
                  stroke_limit: float = math.inf, allow_unstable: bool = False,
-                 substeps: int = 1, min_damping: float = MIN_ZERO_DYNAMICS_DAMPING):
+                 substeps: int = 1, min_damping: float = MIN_ZERO_DYNAMICS_DAMPING,
+                 harm: "HarmSettings | None" = None):
+        from .supervisor import HarmGovernor
         self.gains = gains.validate()
+        #: the do-no-harm governor on the reference model's drifts (None: off)
+        self.harm = None if harm is None else HarmGovernor(harm)
         check_limits(nominal, force_limit, stroke_limit)
         self.model = nominal
         self.force_limit = float(force_limit)
@@ -552,7 +559,13 @@ class MRSMC:
                     integrator._no_energy, self._law_constants(dt), self._filters, self._p3,
                     self._out)
         self.a_g = a_g
-        return self._limited()
+        U = self._limited()
+        if self.harm is not None:
+            x, r = x_est, self.ref
+            U *= self.harm.update(x[0], x[1] - x[0], x[2] - x[1], r[0], r[1] - r[0],
+                                  r[2] - r[1], dt)
+            self.U = U
+        return U
 
     def compute(self, x_est: np.ndarray, alpha: float, k_3: float, a_g: float) -> float:
         """U (N) from eq. 14 at the current reference state; applies the limits."""

@@ -127,7 +127,10 @@ SAFE_MODE_RELEASE = {"ramp_time": 0.05, "safe_damping_ratio": 0.0}
 #: training record at its nine stripes; up to 46 MN at the top stripe, docs/safety.md).
 #: A runaway law is the surface alarm's (|S| held beyond surface_alarm), the applied force
 #: is clipped to the force limit, and the load cell checks the actuator
-PRACTICAL_MRSMC_SAFETY = {**SAFE_MODE_RELEASE, "force_alarm": 0.0}
+#: It also runs with the do-no-harm governor (:class:`HarmGovernor`, its defaults), which
+#: on the risk protocol's training records lifted its peak-drift share at most 1.05 x the
+#: TMD's from 68 to 82 % at an unchanged median drift (docs/controllers.md, "Do no harm")
+PRACTICAL_MRSMC_SAFETY = {**SAFE_MODE_RELEASE, "force_alarm": 0.0, "do_no_harm": True}
 SAFE_MODE_FOR_GAINS = {"default": SAFE_MODE_BRAKED, "practical": PRACTICAL_MRSMC_SAFETY}
 #: the controller FMUs' parameters of the load-cell check, named and valued as the plant's
 LOAD_CELL_PARAMETERS = ("actuator_delay", "actuator_lag", "actuator_force_limit")
@@ -439,3 +442,125 @@ class ActuatorMonitor:
     def command(self, U: float, dt: float) -> None:
         """The command sent for the next step."""
         self.expected = self._model.apply(U, dt)
+
+
+@dataclass(frozen=True)
+class HarmSettings:
+    """The do-no-harm governor's settings (:class:`HarmGovernor`; docs/controllers.md, "Do
+    no harm", for the values and what was measured with them)."""
+
+    #: q at or below which the governor leaves the law's force alone (target alpha = 1)
+    ratio_low: float = 0.9
+    #: q at or above which it asks for ``alpha_min`` (linear in between)
+    ratio_high: float = 1.05
+    #: the smallest share of the law's force it leaves
+    alpha_min: float = 0.3
+    #: s, the time alpha takes to move by 1 (its rate limit, so U has no step)
+    time_constant: float = 5.0
+    #: m, the reference's RMS drift every story must reach before q is trusted
+    rms_floor: float = 0.0005
+
+    def validate(self) -> "HarmSettings":
+        for name in ("ratio_low", "ratio_high", "alpha_min", "time_constant", "rms_floor"):
+            v = getattr(self, name)
+            if not math.isfinite(v):
+                raise ParameterError(f"harm_{name} = {v!r}: must be a finite number")
+        if not 0 < self.ratio_low < self.ratio_high <= 10:
+            raise ParameterError(f"harm_ratio_low = {self.ratio_low!r}, harm_ratio_high = "
+                                 f"{self.ratio_high!r}: need 0 < low < high <= 10")
+        if not 0 <= self.alpha_min <= 1:
+            raise ParameterError(f"harm_alpha_min = {self.alpha_min!r}: must be in [0, 1]")
+        if not 0 < self.time_constant <= 600:
+            raise ParameterError(f"harm_time_constant = {self.time_constant!r}: must be in "
+                                 "(0, 600] s")
+        if not 0 < self.rms_floor <= 1:
+            raise ParameterError(f"harm_rms_floor = {self.rms_floor!r}: must be in (0, 1] m")
+        return self
+
+
+class HarmGovernor:
+    """Do no harm: scales a law's force by alpha while its drifts run above the TMD's.
+
+    Each step it takes the estimated interstory drifts d_i of the building and the drifts
+    r_i of a *passive reference*: the same structure with the damper left passive (U = 0,
+    the TMD), driven by the measured a_g (the MRSMC's own reference model). With the
+    running mean squares M_i = int_0^t d_i^2 and R_i = int_0^t r_i^2 (rectangle rule at the
+    step ends), the harm ratio
+
+        q(t) = max_i sqrt(M_i / R_i)
+
+    is the largest ratio, over the stories, of the building's RMS drift so far to the one
+    the TMD would have had; it is used once every story's reference RMS sqrt(R_i / t) has
+    reached ``rms_floor`` (before that the target is 1). The target
+
+        alpha* = clip((q_high - q) / (q_high - q_low), alpha_min, 1)
+
+    is followed at a rate of at most 1 / ``time_constant`` per second, and the force sent
+    is alpha U.
+
+    What it guarantees, for any law and any input (tested on its own,
+    tests/test_harm_governor.py):
+
+    1. alpha_min <= alpha <= 1 and |alpha_k+1 - alpha_k| <= dt / time_constant;
+    2. |alpha U| <= |U| with the sign of U: it never adds force or reverses it, so every
+       limit the law keeps (force, stroke) still holds;
+    3. if q <= q_low at every step so far (or the reference is still below its floor),
+       alpha = 1: a law that does no harm in the RMS sense is passed bit for bit;
+    4. once q >= q_high holds, alpha falls to alpha_min within (1 - alpha_min) x
+       ``time_constant``;
+    5. a non-finite drift (estimate or reference) is no number to trust: alpha falls as
+       for q >= q_high, and ``refused`` counts the steps.
+
+    What it does not guarantee: that the run ends with every story's peak or RMS drift
+    at most the TMD's. The estimate and the reference model may be wrong; the force
+    alpha_min U still acts; a peak already passed stays; and switching a law off abruptly
+    leaves its part of the motion ringing (docs/controllers.md measures the
+    alternatives: hard switch-off, tracking the reference, power clipping).
+    """
+
+    def __init__(self, settings: HarmSettings | None = None):
+        self.settings = (settings or HarmSettings()).validate()
+        self.reset()
+
+    def reset(self) -> None:
+        self.alpha = 1.0
+        self.ratio = 0.0              # q, 0 until the reference passes its floor
+        self.time = 0.0
+        self.refused = 0
+        self._M = [0.0, 0.0, 0.0]
+        self._R = [0.0, 0.0, 0.0]
+
+    def update(self, d1: float, d2: float, d3: float, r1: float, r2: float, r3: float,
+               dt: float) -> float:
+        """alpha after this step (end of a step of length ``dt``) for the estimated drifts
+        d_i and the passive reference's r_i (m)."""
+        s = self.settings
+        M, R = self._M, self._R
+        self.time += dt
+        if not math.isfinite(d1 + d2 + d3 + r1 + r2 + r3):
+            self.refused += 1
+            target = s.alpha_min
+        else:
+            M[0] += d1 * d1 * dt
+            M[1] += d2 * d2 * dt
+            M[2] += d3 * d3 * dt
+            R[0] += r1 * r1 * dt
+            R[1] += r2 * r2 * dt
+            R[2] += r3 * r3 * dt
+            floor = s.rms_floor * s.rms_floor * self.time
+            if R[0] > floor and R[1] > floor and R[2] > floor:
+                q = math.sqrt(max(M[0] / R[0], M[1] / R[1], M[2] / R[2]))
+                self.ratio = q
+                target = (s.ratio_high - q) / (s.ratio_high - s.ratio_low)
+                target = s.alpha_min if target < s.alpha_min else (1.0 if target > 1.0 else target)
+            else:
+                target = 1.0
+        rate = dt / s.time_constant
+        step = target - self.alpha
+        if step > rate:
+            step = rate
+        elif step < -rate:
+            step = -rate
+        a = self.alpha + step
+        self.alpha = s.alpha_min if a < s.alpha_min else (1.0 if a > 1.0 else a)
+        return self.alpha

@@ -21,14 +21,17 @@ N = 2500
                    "health_window": "20", "isolation": "false"}},
     # with the isolation bank the NIS bit gives way to its unexplained-inconsistency level
     {"estimator": {"isolation_alarm_level": "0.9", "isolation_detect_level": "0.5"}},
-], ids=["quiet", "stroke-alarm", "health-alarm", "unexplained-alarm"])
+    # the do-no-harm governor, with ratios the run passes so that it acts within 2.5 s
+    {"controller": {"do_no_harm": "true", "harm_ratio_low": "0.01", "harm_ratio_high": "0.02",
+                    "harm_time_constant": "0.5", "harm_rms_floor": "1e-5"}},
+], ids=["quiet", "stroke-alarm", "health-alarm", "unexplained-alarm", "do-no-harm"])
 def test_inprocess_loop_with_monitor_and_supervisor_equals_the_fmu_loop(fmus, elcentro_490,
                                                                          sets):
     sc = Scenario(record=elcentro_peer(), duration=N * 0.001, sets=sets,
                   estimator=EstimatorOptions(noise_rms=0.05))
     a_g = elcentro_490[: N + 1]
     res = run_strategy(fmus, sc, "amd", a_g, {"k_3": 6.165e7, "alpha": 0.5}, progress=False,
-                       record_extra={"controller": ["safe_mode"]})
+                       record_extra={"controller": ["safe_mode", "harm_scale"]})
     model = PlantModel.build(configuration="amd")
     values = start_values(sc, "amd", False)
     kw = fmu_loop_equivalents(fmus["controller"], fmus["estimator"], values["controller"],
@@ -42,6 +45,12 @@ def test_inprocess_loop_with_monitor_and_supervisor_equals_the_fmu_loop(fmus, el
         np.testing.assert_array_equal(res[f"plant.interstory_drift_{i}"],
                                       core["response"][:, RESPONSE["interstory_drift"].start + i - 1])
     switched = bool(np.any(core["safe_mode"] > 0))
-    assert switched == bool(sets), "the alarm variants must reach the safe mode"
+    harm = "do_no_harm" in sets.get("controller", {})
+    assert switched == (bool(sets) and not harm), "the alarm variants must reach the safe mode"
+    if harm:
+        np.testing.assert_array_equal(res["controller.harm_scale"][1:], core["harm_scale"][1:])
+        assert core["harm_scale"][-1] < 0.5
+    else:
+        assert np.all(res["controller.harm_scale"] == 1.0)
     if "estimator" in sets:
         assert core["health_alarm"].any() and core["supervisor"].reason & 1   # estimator bit

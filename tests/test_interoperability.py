@@ -43,6 +43,7 @@ EXPECTED_CONNECTIONS = (
     [(f"plant.measured_acceleration_{i}", f"estimator.measured_acceleration_{i}") for i in (1, 2, 3)]
     + [("plant.measured_damper_acceleration", "estimator.measured_damper_acceleration")]
     + [(f"estimator.{n}", f"controller.{n}") for n in (
+        "est_displacement_1",                       # the do-no-harm governor's (issue 25)
         "est_displacement_2", "est_displacement_3", "est_damper_stroke", "est_velocity_2",
         "est_velocity_3", "est_damper_velocity", "est_hysteretic_state_3", "est_k_3", "est_alpha")]
     + [("controller.U", "plant.U"), ("plant.actuator_force", "estimator.U")]   # the applied U
@@ -67,7 +68,7 @@ def test_the_ssd_is_valid_and_drives_the_wiring(fmu_dir):
     assert sorted(oracle.connections) == sorted(
         [("controller.U", "plant.U"), ("plant.actuator_force", "controller.actuator_force")]
         + [(f"plant.{n}", f"controller.est_{n}") for n in (
-            "displacement_2", "displacement_3", "damper_stroke", "velocity_2", "velocity_3",
+            "displacement_1", "displacement_2", "displacement_3", "damper_stroke", "velocity_2", "velocity_3",
             "damper_velocity", "hysteretic_state_3")])
 
 
@@ -336,7 +337,8 @@ def _excitation(name: str, n: int, h: float) -> dict:
         return {"measured_acceleration_1": acc[0], "measured_acceleration_2": acc[1],
                 "measured_acceleration_3": acc[2], "measured_damper_acceleration": acc[3],
                 "a_g": a_g, "U": 0 * a_g}
-    return {"est_displacement_2": col("displacement", 1),
+    return {"est_displacement_1": col("displacement", 0),
+            "est_displacement_2": col("displacement", 1),
             "est_displacement_3": col("displacement", 2),
             "est_damper_stroke": col("displacement", 3), "est_velocity_2": col("velocity", 1),
             "est_velocity_3": col("velocity", 2), "est_damper_velocity": col("velocity", 3),

@@ -109,7 +109,12 @@ PARAMETER_RULES: list[tuple[str, tuple]] = [
     (r"bridge_time", _R(0.0, 1.0)),                      # s, 0: the first refusal is a fault
     (r"recovery_time", _R(0.0, 600.0)),                  # s, 0: the safe mode latches
     (r"safe_damping_ratio", _R(0.0, 10.0)),
-    (r"allow_unstable|use_health|supervise", ("bool",)),
+    (r"allow_unstable|use_health|supervise|do_no_harm", ("bool",)),
+    # the do-no-harm governor (and ratio_low < ratio_high, core's HarmSettings)
+    (r"harm_ratio_(low|high)", _R(0.0, 10.0, lo_open=True)),
+    (r"harm_alpha_min", _R(0.0, 1.0)),
+    (r"harm_time_constant", _R(0.0, 600.0, lo_open=True)),   # s
+    (r"harm_rms_floor", _R(0.0, 1.0, lo_open=True)),          # m
     # ground motion (the record file itself is checked by its reader)
     (r"record", ("text",)),
     (r"record_units", ("enum", ("", "g", "m/s2", "cm/s2"))),
@@ -126,7 +131,7 @@ INPUT_RANGES = {
     "U": 1e9,                                      # N
     "measured_acceleration_1": 1e3, "measured_acceleration_2": 1e3,
     "measured_acceleration_3": 1e3, "measured_damper_acceleration": 1e3,   # m/s2, 100 g
-    "est_displacement_2": 10.0, "est_displacement_3": 10.0, "est_damper_stroke": 10.0,  # m
+    "est_displacement_1": 10.0, "est_displacement_2": 10.0, "est_displacement_3": 10.0, "est_damper_stroke": 10.0,  # m
     "est_velocity_2": 50.0, "est_velocity_3": 50.0, "est_damper_velocity": 50.0,        # m/s
     "est_hysteretic_state_3": 10.0,
     "est_k_3": 1e12, "est_alpha": 1.0,

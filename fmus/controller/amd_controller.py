@@ -30,7 +30,7 @@ core = import_core(Path(__file__).parent, "amd_controller_physics")
 
 #: inputs: estimator outputs the law uses -> index in the core's state vector
 _STATE_INPUTS = (
-    ("est_displacement_2", 1, "m"), ("est_displacement_3", 2, "m"), ("est_damper_stroke", 3, "m"),
+    ("est_displacement_1", 0, "m"), ("est_displacement_2", 1, "m"), ("est_displacement_3", 2, "m"), ("est_damper_stroke", 3, "m"),
     ("est_velocity_2", 5, "m/s"), ("est_velocity_3", 6, "m/s"), ("est_damper_velocity", 7, "m/s"),
     ("est_hysteretic_state_3", 10, "1"),
 )
@@ -46,6 +46,16 @@ _GAINS = (
                  "to its slowly varying equilibrium (0: none, the paper's surface)"),
     ("T_f", "s", "lag time constant of the floor-3 error in e (0: none, the paper's surface)"),
     ("q2", "1", "weight of floor 2 in the tracked displacement x_3 - w1 x_m3 + q2 (x_2 - w1 x_m2)"),
+)
+#: the do-no-harm governor's parameters (the core's HarmSettings field after "harm_")
+_HARM = (
+    ("harm_ratio_low", "1", "do no harm: harm ratio q (largest story RMS drift so far over the "
+                            "passive reference's) at or below which U is left alone"),
+    ("harm_ratio_high", "1", "do no harm: q at or above which U is scaled to harm_alpha_min"),
+    ("harm_alpha_min", "1", "do no harm: the smallest share of U the governor leaves"),
+    ("harm_time_constant", "s", "do no harm: time the scale takes to move by 1 (rate limit)"),
+    ("harm_rms_floor", "m", "do no harm: reference RMS drift every story must reach before q "
+                            "is used"),
 )
 
 
@@ -76,6 +86,13 @@ class AmdController(Fmi2Slave):
                   description="run even if the zero dynamics on S = 0 are unstable (experts)")
         self.port("substeps", PARAMETER, int, start=1,
                   description="RK4 sub-steps of the reference model per step")
+        self.port("do_no_harm", PARAMETER, bool, start=False,
+                  description="scale U down while the estimated drifts' RMS runs above the "
+                              "reference (TMD) model's (the core's HarmGovernor; docs/controllers.md)")
+        harm = core.HarmSettings()
+        for name, unit, text in _HARM:
+            self.port(name, PARAMETER, unit=unit, start=float(getattr(harm, name[5:])),
+                      description=text)
         self._x = np.zeros(11)
         for name, j, unit in _STATE_INPUTS:
             self.port(name, INPUT, unit=unit, start=0.0, description=f"estimate of state {j} "
@@ -98,15 +115,20 @@ class AmdController(Fmi2Slave):
         self._lo, self._hi = self._guard.bounds()
         self._dest = np.array([i for _, i, _ in _STATE_INPUTS]
                               + [-1] * (len(self._input_names) - len(_STATE_INPUTS)), dtype=np.intp)
-        self._out = np.zeros(6)
+        self._out = np.zeros(8)
+        self._out[6] = 1.0
         for j, (name, unit, text) in enumerate((
                 ("U", "N", "actuator force U on the damper mass (reaction on floor 3)"),
                 ("sliding_surface", "m/s", "S = C_c e + de/dt (eq. 12)"),
                 ("tracking_error", "m", "e = a (x_3 - w1 x_m3) + b (x_4 - w2 x_m4)"),
                 ("reference_displacement_3", "m", "x_m3: floor 3 of the reference (TMD) model"),
                 ("reference_stroke", "m", "x_m4: damper stroke of the reference (TMD) model"),
-                ("U_unlimited", "N", "U before the force and stroke limits"))):
-            self.port(name, OUTPUT, unit=unit, start=0.0, description=text,
+                ("U_unlimited", "N", "U before the force and stroke limits"),
+                ("harm_scale", "1", "do no harm: the share alpha of the law's U sent (1 with "
+                                    "do_no_harm off)"),
+                ("harm_ratio", "1", "do no harm: q, the largest story's RMS drift so far over "
+                                    "the reference model's (0 before its floor or when off)"))):
+            self.port(name, OUTPUT, unit=unit, start=float(self._out[j]), description=text,
                       source=("_out", j), depends_on=())
         declare_limit_ports(self)
         self._derived = {"effective_top_mass": 0.0, "zero_dynamics_growth_rate": 0.0,
@@ -128,11 +150,13 @@ class AmdController(Fmi2Slave):
         check_parameters(self)
         model = model_from_parameters(self, core, per_story_boucwen=False)
         gains = core.GainSet(**{name: float(getattr(self, name)) for name, _, _ in _GAINS})
+        harm = (core.HarmSettings(**{name[5:]: float(getattr(self, name)) for name, _, _ in _HARM})
+                if self.do_no_harm else None)
         try:
             self._ctrl = core.MRSMC(model, gains, force_limit=actuator_limit(self.force_limit),
                                     stroke_limit=actuator_limit(self.stroke_limit),
                                     allow_unstable=bool(self.allow_unstable),
-                                    substeps=int(self.substeps))
+                                    substeps=int(self.substeps), harm=harm)
         except (ArithmeticError, np.linalg.LinAlgError) as exc:
             raise refuse_design(self, "the zero-dynamics analysis of these gains", exc) from None
         self.saturated_steps = 0
@@ -201,8 +225,13 @@ class AmdController(Fmi2Slave):
         out[3] = ref[2]
         out[4] = ref[3]
         out[5] = c.U_unlimited
-        if not math.isfinite(S + out[2] + out[3] + out[4] + out[5]):
-            for j in range(1, 6):        # no non-finite output with status OK
+        if c.harm is not None:
+            out[6] = c.harm.alpha
+            out[7] = c.harm.ratio
+        else:
+            out[6] = 1.0
+        if not math.isfinite(S + out[2] + out[3] + out[4] + out[5] + out[7]):
+            for j in range(1, 8):        # no non-finite output with status OK
                 if not math.isfinite(out[j]):
                     out[j] = 0.0
         count_saturation(self, c.saturation)

@@ -14,7 +14,8 @@ import time
 import numpy as np
 
 from amdcosim_physics import (HEALTH_COVARIANCE_REPAIRED, HEALTH_MEASUREMENT_REFUSED,
-                              PARAMETER_NAMES, RESPONSE, BoucWenUKF, HealthMonitor, HealthSettings,
+                              PARAMETER_NAMES, RESPONSE, BoucWenUKF, HarmSettings, HealthMonitor,
+                              HealthSettings,
                               IsolationSettings, ObserverSettings, PlantModel, PlantSimulator,
                               SafetySupervisor, SensorIsolation, SupervisorSettings)
 from amdcosim_physics.isolation import health_bits
@@ -98,7 +99,8 @@ def closed_loop_inprocess(plant: PlantModel, controller_model: PlantModel, gains
                           health: HealthSettings | None = None,
                           supervisor: SupervisorSettings | None = None,
                           use_health: bool = True,
-                          isolation: IsolationSettings | None = None) -> dict:
+                          isolation: IsolationSettings | None = None,
+                          harm: HarmSettings | None = None) -> dict:
     """Plant, estimator (or the true states: ``settings=None``, the oracle), controller.
 
     U computed at step k acts on the plant over step k+1 (as in the fmpy master).
@@ -111,11 +113,12 @@ def closed_loop_inprocess(plant: PlantModel, controller_model: PlantModel, gains
     controller FMU, on the health alarm too if ``use_health``): the work of the FMU loop
     but for the FMI transport and the input guards. With ``isolation`` the estimator's
     sensor-isolation bank wraps the filter and its alarm bits are the estimator FMU's
-    (``amdcosim_physics.isolation.health_bits``).
+    (``amdcosim_physics.isolation.health_bits``). With ``harm`` the MRSMC's do-no-harm
+    governor acts (``out["harm_scale"]``), as the controller FMU's ``do_no_harm``.
     """
     from amdcosim_physics import MRSMC
     sim = PlantSimulator(plant, noise_rms=noise_rms, noise_seed=noise_seed, actuator=actuator)
-    ctrl = MRSMC(controller_model, gains, force_limit, stroke_limit, allow_unstable)
+    ctrl = MRSMC(controller_model, gains, force_limit, stroke_limit, allow_unstable, harm=harm)
     ukf = None if settings is None else BoucWenUKF(estimator_model or controller_model, settings)
     bank = None if ukf is None or isolation is None else SensorIsolation(ukf, isolation)
     monitor = None
@@ -133,6 +136,8 @@ def closed_loop_inprocess(plant: PlantModel, controller_model: PlantModel, gains
         fields["health_alarm"] = ((), int)
     if sup is not None:
         fields["safe_mode"] = ((), int)
+    if harm is not None:
+        fields["harm_scale"] = ((), float)
 
     def control(k, r, out):
         alarm = False
@@ -167,6 +172,8 @@ def closed_loop_inprocess(plant: PlantModel, controller_model: PlantModel, gains
         out["S"][k + 1] = ctrl.sliding_surface
         out["x_m"][k + 1] = ctrl.ref[2], ctrl.ref[3]
         out["saturation"][k + 1] = ctrl.saturation
+        if harm is not None:
+            out["harm_scale"][k + 1] = ctrl.harm.alpha
         return U
 
     out = _plant_loop(sim, a_g, step, n_steps, stop_drift, control, fields)
@@ -225,6 +232,10 @@ def fmu_loop_equivalents(controller_fmu, estimator_fmu, values: dict, estimator_
         hold_steps=int(e["isolation_hold_steps"]),
         alarm_level=float(e["isolation_alarm_level"]),
         max_missing_steps=int(e["health_max_refused"]) - 1)
+    harm = None
+    if truth(c.get("do_no_harm", "false")):
+        harm = HarmSettings(**{f: float(c[f"harm_{f}"]) for f in (
+            "ratio_low", "ratio_high", "alpha_min", "time_constant", "rms_floor")})
     return {"health": health,
             "supervisor": supervisor_settings(c, model) if truth(c["supervise"]) else None,
-            "use_health": truth(c["use_health"]), "isolation": isolation}
+            "use_health": truth(c["use_health"]), "isolation": isolation, "harm": harm}

@@ -50,12 +50,13 @@ ESTIMATOR_FINAL = ["health_steps", "health_seen", "health_alarm_at", "health_ala
 CONTROLLER_FINAL = ["saturated_steps", "safe_mode", "safe_mode_at", "safe_mode_reason"]
 
 #: controller inputs fed by the estimator (same names on both sides)
-CONTROLLER_STATE_INPUTS = ["est_displacement_2", "est_displacement_3", "est_damper_stroke",
+CONTROLLER_STATE_INPUTS = ["est_displacement_1", "est_displacement_2", "est_displacement_3",
+                           "est_damper_stroke",
                            "est_velocity_2", "est_velocity_3", "est_damper_velocity",
                            "est_hysteretic_state_3"]
 CONTROLLER_PARAMETER_INPUTS = ["est_k_3", "est_alpha"]
 #: what the closed-loop runs record of the estimator (the identify command records all)
-ESTIMATOR_LOOP_RECORD = (["est_displacement_1"] + CONTROLLER_STATE_INPUTS
+ESTIMATOR_LOOP_RECORD = (CONTROLLER_STATE_INPUTS
                          + [f"est_{p}" for p in PARAMETER_NAMES])
 
 
