@@ -47,7 +47,11 @@ def test_build_writes_every_fmu_valid(tmp_path, fmu_dir):
 
 def test_tune_command_writes_gains_that_run_uses(tmp_path, fmu_dir):
     out = tmp_path / "t"
-    p = run_cli("tune", "--duration", "3", "--tune-duration", "3", "--max-evaluations", "6",
+    # one training record at its PGA, confirmed on it (measured: the best gains beat the
+    # TMD through the FMUs on every story by >= 4 %), reported on one evaluation record
+    p = run_cli("tune", "--record", "p695-ff:RSN1602:a", "--duration", "15", "--tune-duration",
+                "15", "--training-records", "p695-ff:RSN1602:a", "--stripes", "pga",
+                "--evaluation-records", "p695-nf-pulse:RSN181:a", "--max-evaluations", "6",
                 "--out", str(out), "--fmus", str(fmu_dir), "--quiet")
     assert p.returncode == 0, p.stderr
     rep = json.loads((out / "tune.json").read_text())
@@ -58,6 +62,9 @@ def test_tune_command_writes_gains_that_run_uses(tmp_path, fmu_dir):
     assert zero_dynamics_growth_rate(g["a"], g["b"]) < 0
     assert f"best gains ({rep['evaluations']} runs" in p.stdout and f"C_c = {g['C_c']:.4g}" in p.stdout
     assert "confirmed through the FMUs" in p.stdout
+    assert rep["training_cases"] == ["p695-ff:RSN1602:a"] and rep["stripes"] is None
+    assert rep["evaluation"]["cases"] == ["p695-nf-pulse:RSN181:a"]
+    assert "on 1 evaluation records never searched on" in p.stdout
     # the confirmation ran the tuned gains through the FMUs, with the limits
     conf = json.loads((out / "confirm" / "metrics.json").read_text())
     assert conf["scenario"]["gains"] == "tuned" and conf["scenario"]["gain_values"] == g

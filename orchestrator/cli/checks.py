@@ -314,14 +314,60 @@ def _training_records(value, args, ctx):
     if value is None:
         return
     from ..records.library import RecordError, load_record
+    from ..tuning.lqg import COMPARISON_RECORDS
     items = [r.strip() for r in str(value).split(",") if r.strip()]
     if not items:
         raise UsageError("--training-records", value, "give at least one record")
     for r in items:
+        if r in COMPARISON_RECORDS and args.controller == "mrsmc":
+            raise UsageError("--training-records", r, "a comparison record, never used for the "
+                             "search")
         try:
             load_record(r)
         except (RecordError, ValueError, OSError) as exc:
             raise UsageError("--training-records", r, str(exc)) from None
+
+
+@check("stripes")
+def _stripes(value, args, ctx):
+    if value is None or value == "pga":
+        return
+    if args.controller != "mrsmc":
+        raise UsageError("--stripes", value, "only the MRSMC's search takes stripes")
+    for v in str(value).split(","):
+        try:
+            x = float(v)
+        except ValueError:
+            x = math.nan
+        if not (math.isfinite(x) and 0 < x <= 10):
+            raise UsageError("--stripes", value, "a comma list of Sa(T1) multiples in (0, 10], "
+                             "or pga")
+
+
+@check("evaluation_records")
+def _evaluation_records(value, args, ctx):
+    if value is None:
+        return
+    if args.controller != "mrsmc":
+        raise UsageError("--evaluation-records", value, "only the MRSMC's search reports on "
+                         "evaluation records")
+    if value.strip() == "none":
+        return
+    from ..records.library import RecordError, load_record
+    from ..tuning.lqg import TRAINING_RECORDS
+    items = [r.strip() for r in str(value).split(",") if r.strip()]
+    if not items:
+        raise UsageError("--evaluation-records", value, "give at least one record, or none")
+    training = ([r.strip() for r in args.training_records.split(",")]
+                if args.training_records else TRAINING_RECORDS)
+    for r in items:
+        if r in training:
+            raise UsageError("--evaluation-records", r, "also a training record; the design is "
+                             "reported only on records the search never saw")
+        try:
+            load_record(r)
+        except (RecordError, ValueError, OSError) as exc:
+            raise UsageError("--evaluation-records", r, str(exc)) from None
 
 
 @check("min_damping")

@@ -483,9 +483,11 @@ def make_parser() -> argparse.ArgumentParser:
 
     p = command("tune", "search MRSMC (or LQG) gains under force and stroke limits",
                 "Search the MRSMC gains in-process with the true states over the first "
-                "--tune-duration seconds, then confirm the best through the FMUs with the UKF "
-                "over the whole --duration (none, tmd, amd, amd-oracle). With --controller lqg "
-                "the LQG's weights are searched on the training records instead.")
+                "--tune-duration seconds of each training record at each stripe, for the "
+                "median and the worst case, report the design on evaluation records, then "
+                "confirm the best through the FMUs with the UKF over the whole --duration of "
+                "--record (none, tmd, amd). With --controller lqg the LQG's weights are "
+                "searched on the training records instead.")
     _add_record_options(p)
     p.add_argument("--tune-duration", type=float, default=None, metavar="S",
                    help="seconds of each training record a search run covers (default: the "
@@ -493,7 +495,15 @@ def make_parser() -> argparse.ArgumentParser:
                         "record and 30 s of free vibration); --duration is also the length of "
                         "the confirmation run")
     p.add_argument("--training-records", default=None, metavar="R1,R2",
-                   help="comma list of records to optimise on (default: --record)")
+                   help="comma list of records to optimise on, never a comparison record "
+                        "(default: the LQG's nine training records, for both controllers)")
+    p.add_argument("--stripes", default=None, metavar="X1,X2|pga",
+                   help="MRSMC: every training record at each of these Sa(T1) multiples of the "
+                        "risk protocol's reference (8.777 m/s2), or pga: each at --pga "
+                        "(default: 0.2,0.7,1.4)")
+    p.add_argument("--evaluation-records", default=None, metavar="R1,R2|none",
+                   help="MRSMC: records the design is reported on, never searched on "
+                        "(default: every 6th of the risk protocol's evaluation records)")
     p.add_argument("--min-damping", type=float, default=0.05, metavar="ZETA",
                    help="least damping ratio of every zero-dynamics mode")
     p.add_argument("--max-evaluations", type=int, default=80, metavar="N",

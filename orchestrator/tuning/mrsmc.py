@@ -2,9 +2,14 @@
 the paper's "optimal parameter module in Simulink", and recommend only what holds up.
 
 The search runs on the fast in-process cores with the true states (the oracle:
-tuning the controller, not the estimator) over the whole run (or a set of
-training records), with the plant's physical limits (end-stops at the stroke
-limit, the actuator's force limit) and the controller's hard limits. A gain
+tuning the controller, not the estimator) over *cases*: each training record at
+each stripe (``stripes``: Sa(T1) multiples of the risk protocol, ``--scale sa``;
+None: every record at the scenario's PGA), with the plant's physical limits
+(end-stops at the stroke limit, the actuator's force limit) and the controller's
+hard limits. Its objective is the median and the worst case together,
+J = (median_c J_c + max_c J_c) / 2 over the cases c (for one case J_c). The
+command's default training set is the LQG's (:data:`.lqg.TRAINING_RECORDS`,
+never a comparison record) at :data:`STRIPES`. A gain
 set is rejected before it is simulated if its zero dynamics are unstable or
 have a mode damped less than ``min_damping``, and after it if the run diverges,
 never settles, hits the end-stops or holds a static force after the quake.
@@ -12,8 +17,15 @@ never settles, hits the end-stops or holds a static force after the quake.
 The best gains are then confirmed through the FMUs, with the UKF in the loop,
 over the whole run. ``tune.json`` (the file ``--gains`` takes) is written only
 if the confirmation beats the TMD on every story, peak and L2, within the
-limits, settled and without static force; otherwise the verdict and its reasons
+limits, settled and without static force, and the search's cases meet the risk
+protocol's do-no-harm aim (with one case: it beats the TMD on every story; with
+several: in at least :data:`CASE_SHARE` of them, and no story's peak or L2 drift
+above :data:`CASE_BOUND` x the TMD's in any); otherwise the verdict and its reasons
 go to ``tune_refused.json`` and the command exits non-zero.
+
+The design is then *reported* on evaluation records (``evaluation``, the same
+stripes and duration, true states, next to the start gains), records no search
+has seen: their shares are never part of the objective or the verdict.
 """
 from __future__ import annotations
 
@@ -32,6 +44,7 @@ from amdcosim_physics import (MRSMC, RESPONSE, Actuator, GainSet, ParameterError
 
 from ..controllers.setup import ControllerChoice
 from ..cosim.inprocess import closed_loop_inprocess
+from ..records.intensity import scaled_pga
 from ..evaluation.scenario import LATE_WINDOW_S, SETTLING_FRACTION, Scenario, run_scenario, settling_ratio
 
 #: a gain set whose mean |U| over the last 20 s exceeds this share of its peak holds a static force
@@ -42,6 +55,15 @@ STATIC_FORCE_SHARE = 0.01
 AIM_MARGIN, AIM_WEIGHT = 0.02, 10.0
 #: Nelder-Mead's first simplex: steps in log a, log |b|, log C_c, w_1, w_2, log T_f, q_2
 SIMPLEX_STEPS = [0.4, 0.4, 0.4, 0.2, 1.0, 0.4, 0.3]
+#: the command's default stripes (Sa(T1) multiples of the protocol's reference, 8.777 m/s2):
+#: the elastic range, the protocol's median and one above it (about ductility 1, 4 and 9
+#: of the uncontrolled frame, protocol.STRIPE_DERIVATION)
+STRIPES = (0.2, 0.7, 1.4)
+#: with several cases, the verdict's do-no-harm aim (the risk protocol's): every story's
+#: peak and L2 drift below the TMD's in at least this share of the cases ...
+CASE_SHARE = 0.95
+#: ... and at most this many times the TMD's in every case
+CASE_BOUND = 1.05
 _DRIFT, _ACC = RESPONSE["interstory_drift"], RESPONSE["abs_acceleration"]
 _STOP = RESPONSE["actuator"].start + 1
 
@@ -89,15 +111,55 @@ def violations(r: dict, force_limit: float, stroke_limit: float, min_damping: fl
     return out
 
 
+def make_cases(records: list, stripes, pga: float, step: float, duration: float) -> list[dict]:
+    """One case per record x stripe (``stripes`` None: each record at ``pga``), with its
+    ground acceleration on the step grid and the TMD's peak and L2 drifts and peak floor
+    accelerations (the references of the ratios)."""
+    n = int(round(duration / step))
+    cases = []
+    for rec in records:
+        for stripe in (None,) if stripes is None else stripes:
+            level = pga if stripe is None else scaled_pga(rec, "sa", stripe)
+            a_g = rec.scaled_to(level).on_grid(step, duration)
+            tmd = simulate(PlantModel.build(configuration="tmd"), a_g[:n], step)
+            cases.append({"name": rec.name if stripe is None else f"{rec.name} @ {stripe:g}",
+                          "a_g": a_g,
+                          "ref": {"peak": np.max(np.abs(tmd[:, _DRIFT]), axis=0),
+                                  "l2": np.sqrt(np.sum(tmd[:, _DRIFT] ** 2, axis=0)),
+                                  "acc": np.max(np.abs(tmd[:, _ACC][:, :3]), axis=0)}})
+    return cases
+
+
+def harm_shares(runs: list[dict]) -> dict:
+    """The protocol's do-no-harm shares over ``runs`` (each with the ratio lists of
+    :func:`_ratios`): per case the largest story's peak and L2 ratio and the largest
+    floor's acceleration ratio; the share of cases at most 1 and at most 1.05; the median
+    and the worst of the peak ratio (with its case)."""
+    if not runs:
+        return {"cases": 0}
+    peak = np.array([max(r["peak_amd_over_tmd"]) for r in runs])
+    l2 = np.array([max(r["l2_amd_over_tmd"]) for r in runs])
+    acc = np.array([max(r["peak_acc_amd_over_tmd"]) for r in runs])
+    share = lambda a, lim: float(np.mean(a <= lim))
+    w = int(np.argmax(peak))
+    return {"cases": len(runs), "peak": share(peak, 1.0), "peak_105": share(peak, CASE_BOUND),
+            "l2": share(l2, 1.0), "l2_105": share(l2, CASE_BOUND), "acc": share(acc, 1.0),
+            "median_peak_ratio": float(np.median(peak)),
+            "worst_peak_ratio": float(peak[w]), "worst_case": runs[w]["record"]}
+
+
 def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: float | None,
          max_evaluations: int, out_dir: Path, confirm: bool = True, fmu_dir=None,
          progress: bool = True, training: list | None = None,
-         min_damping: float = 0.05) -> dict:
+         min_damping: float = 0.05, stripes=None, evaluation: list | None = None) -> dict:
     """Search, confirm, and write ``tune.json`` only for an admissible design (see the module).
 
     ``duration`` (s) of each training run, None: the scenario's whole duration;
-    ``training`` a list of :class:`GroundMotion` (default: the scenario's record).
-    The report has ``verdict`` {"recommended": bool, "reasons": [...]}.
+    ``training`` a list of :class:`GroundMotion` (default: the scenario's record), each at
+    every ``stripes`` Sa(T1) multiple (None: at the scenario's PGA); ``evaluation`` records
+    the design is reported on (not searched on). The report has ``verdict``
+    {"recommended": bool, "reasons": [...]} and ``evaluation`` (the shares of
+    :func:`harm_shares` for the start and the best gains).
     """
     if not (force_limit > 0 and math.isfinite(force_limit)):
         raise ParameterError(f"--force-limit {force_limit!r}: must be a positive number (N)")
@@ -110,17 +172,20 @@ def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: 
         raise ParameterError(f"--min-damping {min_damping!r}: must lie in [0, 1)")
     if int(max_evaluations) < 1:
         raise ParameterError(f"--max-evaluations {max_evaluations!r}: must be >= 1")
+    if stripes is not None:
+        stripes = tuple(float(s) for s in stripes)
+        if not stripes or not all(math.isfinite(s) and 0 < s <= 10 for s in stripes):
+            raise ParameterError(f"--stripes {','.join(map(str, stripes))}: Sa(T1) multiples "
+                                 "in (0, 10]")
     step = scenario.step
     n = int(round(duration / step))
     records = training or [scenario.record]
-    cases = []
-    for rec in records:
-        a_g = rec.scaled_to(scenario.pga).on_grid(step, duration)
-        tmd = simulate(PlantModel.build(configuration="tmd"), a_g[:n], step)
-        cases.append({"name": rec.name, "a_g": a_g,
-                      "ref": {"peak": np.max(np.abs(tmd[:, _DRIFT]), axis=0),
-                              "l2": np.sqrt(np.sum(tmd[:, _DRIFT] ** 2, axis=0)),
-                              "acc": np.max(np.abs(tmd[:, _ACC][:, :3]), axis=0)}})
+    seen = {r.name for r in records}
+    overlap = [r.name for r in evaluation or [] if r.name in seen]
+    if overlap:
+        raise ParameterError(f"--evaluation-records {overlap[0]}: also a training record; the "
+                             "design is reported only on records the search never saw")
+    cases = make_cases(records, stripes, scenario.pga, step, duration)
     model = PlantModel.build(configuration="amd")
     start = scenario.mrsmc_gains
     history = []
@@ -174,17 +239,17 @@ def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: 
             return rejected(20.0 + 100.0 * (min_damping - zeta),
                             f"zero-dynamics damping ratio {zeta:.3f} < {min_damping:g}", zeta)
         runs = [run_case(g, c) for c in cases]
-        J = 0.0
+        per_case = []
         for r in runs:
             r["min_damping_ratio"] = zeta
             if r["diverged"]:
                 return 50.0
             pk, l2 = np.array(r["peak_amd_over_tmd"]), np.array(r["l2_amd_over_tmd"])
             acc = np.array(r["peak_acc_amd_over_tmd"])
-            J += float(np.mean(0.5 * (pk + l2)) + 0.5 * np.mean(acc)
-                       + AIM_WEIGHT * np.sum(np.maximum(0.0, np.concatenate([pk, l2, acc])
-                                                        - (1.0 - AIM_MARGIN))))
-        J /= len(runs)
+            per_case.append(float(np.mean(0.5 * (pk + l2)) + 0.5 * np.mean(acc)
+                                  + AIM_WEIGHT * np.sum(np.maximum(
+                                      0.0, np.concatenate([pk, l2, acc]) - (1.0 - AIM_MARGIN)))))
+        J = 0.5 * (float(np.median(per_case)) + max(per_case))
         bad = sorted({v for r in runs for v in violations(r, force_limit, stroke_limit, min_damping)
                       if "drift not below" not in v})
         J += 10.0 * len(bad)                           # hard constraints
@@ -208,21 +273,25 @@ def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: 
     best = min(admissible or history, key=lambda h: h["J"]) if history else None
     report = {"limits": {"force_limit_N": force_limit, "stroke_limit_m": stroke_limit},
               "min_damping_ratio": min_damping, "tune_duration_s": duration,
-              "training_records": [c["name"] for c in cases],
+              "training_records": [r.name for r in records],
+              "stripes": None if stripes is None else list(stripes),
+              "training_cases": [c["name"] for c in cases],
               "start_gains": dataclasses.asdict(start), "evaluations": len(history),
               "search_wall_s": time.perf_counter() - t0,
-              "objective": "mean over records of: mean over stories of (peak/peak_TMD + "
-                           "L2/L2_TMD)/2 + mean over floors of peak_acc/peak_acc_TMD / 2 + "
-                           f"{AIM_WEIGHT:g} x every such ratio's excess over {1 - AIM_MARGIN:g}; "
-                           "true states; +10 per violated hard constraint",
+              "objective": "(median + max)/2 over the cases of: mean over stories of "
+                           "(peak/peak_TMD + L2/L2_TMD)/2 + mean over floors of "
+                           f"peak_acc/peak_acc_TMD / 2 + {AIM_WEIGHT:g} x every such ratio's "
+                           f"excess over {1 - AIM_MARGIN:g}; true states; +10 per violated "
+                           "hard constraint",
               "best": best, "scipy_message": str(res.message)}
     reasons = ["no gain set could be evaluated"] if best is None else list(best["violations"])
     if best is not None and not best["admissible"]:
         reasons.insert(0, "no evaluated gain set met the hard constraints")
     if best is not None:
-        for r in best["runs"]:
-            reasons += [f"{r['record']} (search): {v}" for v in
-                        violations(r, force_limit, stroke_limit, min_damping) if "drift not" in v]
+        reasons += harm_reasons(best["runs"], force_limit, stroke_limit, min_damping)
+    if best is not None and evaluation:
+        report["evaluation"] = evaluate_on(evaluation, stripes, scenario, duration, start,
+                                           GainSet(**best["gains"]), run_case)
     if confirm and best is not None and not reasons:
         sc = dataclasses.replace(scenario, force_limit=force_limit, stroke_limit=stroke_limit,
                                  faults=[], controller=ControllerChoice("mrsmc", "tuned",
@@ -258,6 +327,42 @@ def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: 
     return report
 
 
+def harm_reasons(runs: list[dict], force_limit: float, stroke_limit: float,
+                 min_damping: float) -> list[str]:
+    """The verdict's do-no-harm reasons on the search's cases (module doc): with one case,
+    each story whose drift is not below the TMD's; with several, the cases above
+    CASE_BOUND and, if fewer than CASE_SHARE beat the TMD on every story, the count and the
+    first five that do not."""
+    drift = {r["record"]: [v for v in violations(r, force_limit, stroke_limit, min_damping)
+                           if "drift not" in v] for r in runs}
+    if len(runs) == 1:
+        return [f"{name} (search): {v}" for name, vs in drift.items() for v in vs]
+    out = []
+    for r in runs:
+        worst = max(r["peak_amd_over_tmd"] + r["l2_amd_over_tmd"])
+        if worst > CASE_BOUND:
+            out.append(f"{r['record']} (search): a story's drift {worst:.3f} x the TMD's, "
+                       f"above {CASE_BOUND:g}")
+    losing = [name for name, vs in drift.items() if vs]
+    if len(runs) - len(losing) < CASE_SHARE * len(runs):
+        out.append(f"beats the TMD on every story (peak and L2) in {len(runs) - len(losing)} of "
+                   f"{len(runs)} training cases, fewer than {100 * CASE_SHARE:g} %")
+        out += [f"{name} (search): {v}" for name in losing[:5] for v in drift[name]]
+    return out
+
+
+def evaluate_on(records: list, stripes, scenario: Scenario, duration: float, start: GainSet,
+                best: GainSet, run_case) -> dict:
+    """The start and the best gains on ``records`` (never searched on) at the search's
+    stripes and duration, true states: their :func:`harm_shares` and every case's ratios."""
+    cases = make_cases(records, stripes, scenario.pga, scenario.step, duration)
+    out = {"records": [r.name for r in records], "cases": [c["name"] for c in cases]}
+    for label, g in (("start", start), ("best", best)):
+        runs = [run_case(g, c) for c in cases]
+        out[label] = {"shares": harm_shares(runs), "runs": runs}
+    return out
+
+
 def load_tuned_gains(path: Path) -> GainSet:
     try:
         data = json.loads(Path(path).read_text())
@@ -268,19 +373,39 @@ def load_tuned_gains(path: Path) -> GainSet:
         raise ParameterError(f"--gains {path}: not a tune.json with best.gains ({exc})") from None
 
 
+def default_evaluation_records() -> tuple[str, ...]:
+    """The command's default evaluation records: every 6th of the risk protocol's
+    evaluation role (9 of its 54 near-field components, the fraction docs/benchmark.md
+    measures), none of them a training record of any shipped design."""
+    from ..evaluation.protocol import role_records
+    return tuple(role_records("evaluation")[::6])
+
+
+def split_ids(value: str | None, default) -> tuple[str, ...]:
+    """A comma list of record ids (None: ``default``; ``none``: no records)."""
+    if value is None:
+        return tuple(default)
+    if value.strip() == "none":
+        return ()
+    return tuple(r.strip() for r in value.split(",") if r.strip())
+
+
 def cmd_tune_mrsmc(args, scenario: Scenario) -> int:
     """``amd-cosim tune`` (``--controller mrsmc``): search, confirm, verdict; exit 1 if refused."""
     from ..reporting.outdir import result_folder
     from ..records.library import load_record
-    training = None
-    if args.training_records:
-        training = [load_record(r.strip()) for r in args.training_records.split(",") if r.strip()]
+    from .lqg import TRAINING_RECORDS
+    training = [load_record(r) for r in split_ids(args.training_records, TRAINING_RECORDS)]
+    evaluation = [load_record(r) for r in split_ids(args.evaluation_records,
+                                                    default_evaluation_records())]
+    stripes = None if args.stripes == "pga" else (
+        STRIPES if args.stripes is None else tuple(float(v) for v in args.stripes.split(",")))
     with result_folder(Path(args.out) if args.out else Path("results") / f"{scenario.name}_tune",
                        args.overwrite) as (tmp, out):
         report = tune(scenario, args.force_limit, args.stroke_limit, args.tune_duration,
                       args.max_evaluations, tmp, confirm=not args.no_confirm,
                       fmu_dir=Path(args.fmus), progress=not args.quiet, training=training,
-                      min_damping=args.min_damping)
+                      min_damping=args.min_damping, stripes=stripes, evaluation=evaluation)
         confirmation = (json.loads((tmp / "confirm" / "metrics.json").read_text())
                         if "confirmation" in report else None)
     b = report["best"]
@@ -290,8 +415,22 @@ def cmd_tune_mrsmc(args, scenario: Scenario) -> int:
               + ", ".join(f"{k} = {g[k]:.4g}"
                           for k in ("C_c", "a", "b", "w1", "w2", "T_w", "T_f", "q2"))
               + f"; J = {b['J']:.4f} (true states, {report['tune_duration_s']:g} s of "
-              f"{', '.join(report['training_records'])}), zero-dynamics damping ratio >= "
-              f"{b['min_damping_ratio']:.3f}")
+              f"{', '.join(report['training_records'])}"
+              + ("" if report["stripes"] is None else
+                 f" at Sa(T1) x {', '.join(f'{v:g}' for v in report['stripes'])}")
+              + f"), zero-dynamics damping ratio >= {b['min_damping_ratio']:.3f}")
+    if "evaluation" in report:
+        e = report["evaluation"]
+        print(f"on {len(e['records'])} evaluation records never searched on ({len(e['cases'])} "
+              "cases, true states; share of cases where every story's drift is at most the "
+              "TMD's):")
+        for label in ("start", "best"):
+            h = e[label]["shares"]
+            print(f"  {label:<5}  peak {100 * h['peak']:5.1f} % (<= 1.05 x: "
+                  f"{100 * h['peak_105']:5.1f} %), L2 {100 * h['l2']:5.1f} % (<= 1.05 x: "
+                  f"{100 * h['l2_105']:5.1f} %), floor acc. {100 * h['acc']:5.1f} %; median "
+                  f"worst-story peak {h['median_peak_ratio']:.3f}, worst "
+                  f"{h['worst_peak_ratio']:.3f} ({h['worst_case']})")
     if confirmation is not None:
         from ..reporting.console import print_summary
         print(f"confirmed through the FMUs with the UKF over the whole run ({out}/confirm/):")
