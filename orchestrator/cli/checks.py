@@ -309,23 +309,31 @@ def _gains(value, args, ctx):
     raise UsageError("--gains", value, f"allowed: {', '.join(GAIN_SETS)} or a tune.json file")
 
 
+def _record_list(option: str, value, refuse) -> None:
+    """A comma list of loadable record ids; ``refuse(id)`` returns why one is not allowed
+    (None: allowed)."""
+    from ..records.library import RecordError, load_record
+    items = [r.strip() for r in str(value).split(",") if r.strip()]
+    if not items:
+        raise UsageError(option, value, "give at least one record")
+    for r in items:
+        why = refuse(r)
+        if why:
+            raise UsageError(option, r, why)
+        try:
+            load_record(r)
+        except (RecordError, ValueError, OSError) as exc:
+            raise UsageError(option, r, str(exc)) from None
+
+
 @check("training_records")
 def _training_records(value, args, ctx):
     if value is None:
         return
-    from ..records.library import RecordError, load_record
     from ..tuning.lqg import COMPARISON_RECORDS
-    items = [r.strip() for r in str(value).split(",") if r.strip()]
-    if not items:
-        raise UsageError("--training-records", value, "give at least one record")
-    for r in items:
-        if r in COMPARISON_RECORDS and args.controller == "mrsmc":
-            raise UsageError("--training-records", r, "a comparison record, never used for the "
-                             "search")
-        try:
-            load_record(r)
-        except (RecordError, ValueError, OSError) as exc:
-            raise UsageError("--training-records", r, str(exc)) from None
+    _record_list("--training-records", value, lambda r: (
+        "a comparison record, never used for the search"
+        if r in COMPARISON_RECORDS and args.controller == "mrsmc" else None))
 
 
 @check("stripes")
@@ -353,21 +361,12 @@ def _evaluation_records(value, args, ctx):
                          "evaluation records")
     if value.strip() == "none":
         return
-    from ..records.library import RecordError, load_record
     from ..tuning.lqg import TRAINING_RECORDS
-    items = [r.strip() for r in str(value).split(",") if r.strip()]
-    if not items:
-        raise UsageError("--evaluation-records", value, "give at least one record, or none")
     training = ([r.strip() for r in args.training_records.split(",")]
                 if args.training_records else TRAINING_RECORDS)
-    for r in items:
-        if r in training:
-            raise UsageError("--evaluation-records", r, "also a training record; the design is "
-                             "reported only on records the search never saw")
-        try:
-            load_record(r)
-        except (RecordError, ValueError, OSError) as exc:
-            raise UsageError("--evaluation-records", r, str(exc)) from None
+    _record_list("--evaluation-records", value, lambda r: (
+        "also a training record; the design is reported only on records the search never saw"
+        if r in training else None))
 
 
 @check("min_damping")
