@@ -131,6 +131,7 @@ def test_the_command_defaults_to_the_training_records_at_the_stripes():
     (("--stripes", "0.2,-1"), "--stripes 0.2,-1: a comma list of Sa(T1) multiples"),
     (("--evaluation-records", "p695-ff:RSN1602:a"),
      "--evaluation-records p695-ff:RSN1602:a: also a training record"),
+    (("--workers", "0"), "--workers 0: at least 1 process"),
     (("--controller", "lqg", "--stripes", "0.5"),
      "--stripes 0.5: only the MRSMC's search takes stripes"),
 ])
@@ -142,3 +143,20 @@ def test_bad_range_options_are_refused_before_any_work(tmp_path, args, message):
     assert "Traceback" not in p.stderr
     assert message in p.stderr.strip().splitlines()[-1]
     assert not out.exists()
+
+
+def test_two_worker_processes_search_exactly_as_one(tmp_path):
+    """The cases on a pool of two processes: the same history of J, the same best and the
+    same evaluation, to the bit (results come back in the cases' order)."""
+    from amd_cosim.tuning.mrsmc import tune
+    sc = Scenario(record=load_record("elcentro"), duration=4.0,
+                  controller=ControllerChoice("mrsmc", "practical", GAIN_SETS["practical"]))
+    kw = dict(force_limit=1e6, stroke_limit=0.7, duration=4.0, max_evaluations=3, confirm=False,
+              progress=False, training=[load_record(r) for r in TRAIN], stripes=(0.5,),
+              evaluation=[load_record(r) for r in EVAL])
+    one = tune(sc, out_dir=tmp_path / "1", **kw)
+    two = tune(sc, out_dir=tmp_path / "2", workers=2, **kw)
+    assert two["workers"] == 2 and one["workers"] == 1
+    assert one["best"] == two["best"]
+    assert one["evaluation"] == two["evaluation"]
+    assert one["verdict"] == two["verdict"]

@@ -369,6 +369,12 @@ def _evaluation_records(value, args, ctx):
         if r in training else None))
 
 
+@check("workers")
+def _workers(value, args, ctx):
+    if value is not None and value < 1:
+        raise UsageError("--workers", value, "at least 1 process")
+
+
 @check("min_damping")
 def _min_damping(value, args, ctx):
     finite("--min-damping", value, "a damping ratio >= 0 and < 1", 0, strict=False, high=0.999)

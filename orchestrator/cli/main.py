@@ -508,6 +508,9 @@ def make_parser() -> argparse.ArgumentParser:
                    help="least damping ratio of every zero-dynamics mode")
     p.add_argument("--max-evaluations", type=int, default=80, metavar="N",
                    help="number of closed-loop runs the search may use")
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="MRSMC: processes running a design's cases side by side (the search "
+                        "and its result are the same for any N)")
     from ..controllers import CONTROLLERS
     tunable = [n for n, s in CONTROLLERS.items() if s.tune]
     p.add_argument("--controller", default="mrsmc", choices=tunable,

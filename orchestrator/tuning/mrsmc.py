@@ -130,6 +130,65 @@ def make_cases(records: list, stripes, pga: float, step: float, duration: float)
     return cases
 
 
+def run_case(g: GainSet, case: dict, force_limit: float, stroke_limit: float, step: float,
+             n: int, late: int | None) -> dict:
+    """One closed-loop run of gains ``g`` on ``case`` (true states, the limits in the plant and
+    the controller): divergence, peak stroke, force and end-stop force, the ratios to the
+    TMD's, and (``late`` steps of after-quake window) settling and static force."""
+    plant, actuator = limited_plant(force_limit, stroke_limit)
+    out = closed_loop_inprocess(plant, PlantModel.build(configuration="amd"), g, case["a_g"],
+                                step, n, force_limit=force_limit, stroke_limit=stroke_limit,
+                                stop_drift=1.0, actuator=actuator)
+    r = out["response"][: out["steps"] + 1]
+    U = r[:, RESPONSE["actuator"].start]
+    res = {"record": case["name"], "diverged": out["steps"] < n,
+           "peak_stroke_m": float(np.max(np.abs(r[:, 3]))),
+           "peak_force_N": float(np.max(np.abs(out["U"]))),
+           "peak_endstop_force_N": float(np.max(np.abs(r[:, _STOP]))),
+           **_ratios(r[:, _DRIFT], r[:, _ACC][:, :3], case["ref"])}
+    if not res["diverged"] and late:          # the record's after-quake part is in the run
+        res["settling_ratio"] = settling_ratio(r[:, _DRIFT])
+        res["settled"] = res["settling_ratio"] < SETTLING_FRACTION
+        res["static_force_share"] = float(np.mean(np.abs(U[-late:]))
+                                          / max(np.max(np.abs(U)), 1e-300))
+    return res
+
+
+_WORKER: dict = {}
+
+
+def _worker_init(cases: list[dict], settings: dict) -> None:
+    _WORKER["cases"], _WORKER["settings"] = cases, settings
+
+
+def _worker_run(task: tuple) -> dict:
+    g, i = task
+    return run_case(g, _WORKER["cases"][i], **_WORKER["settings"])
+
+
+class CaseRunner:
+    """Runs a gain set on cases, here (``workers`` 1) or on a pool of worker processes that
+    hold the cases from their start (only the gains and an index cross per run). The
+    results come back in the cases' order, so the search is the same for any ``workers``."""
+
+    def __init__(self, cases: list[dict], workers: int = 1, **settings):
+        self.cases, self.settings = cases, settings
+        self._pool = None
+        if workers > 1:
+            from concurrent.futures import ProcessPoolExecutor
+            self._pool = ProcessPoolExecutor(workers, initializer=_worker_init,
+                                             initargs=(cases, settings))
+
+    def __call__(self, g: GainSet, indices) -> list[dict]:
+        if self._pool is None:
+            return [run_case(g, self.cases[i], **self.settings) for i in indices]
+        return list(self._pool.map(_worker_run, [(g, i) for i in indices]))
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+
+
 def harm_shares(runs: list[dict]) -> dict:
     """The protocol's do-no-harm shares over ``runs`` (each with the ratio lists of
     :func:`_ratios`): per case the largest story's peak and L2 ratio and the largest
@@ -151,13 +210,15 @@ def harm_shares(runs: list[dict]) -> dict:
 def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: float | None,
          max_evaluations: int, out_dir: Path, confirm: bool = True, fmu_dir=None,
          progress: bool = True, training: list | None = None,
-         min_damping: float = 0.05, stripes=None, evaluation: list | None = None) -> dict:
+         min_damping: float = 0.05, stripes=None, evaluation: list | None = None,
+         workers: int = 1) -> dict:
     """Search, confirm, and write ``tune.json`` only for an admissible design (see the module).
 
     ``duration`` (s) of each training run, None: the scenario's whole duration;
     ``training`` a list of :class:`GroundMotion` (default: the scenario's record), each at
     every ``stripes`` Sa(T1) multiple (None: at the scenario's PGA); ``evaluation`` records
-    the design is reported on (not searched on). The report has ``verdict``
+    the design is reported on (not searched on); ``workers`` processes run the cases (1:
+    this one). The report has ``verdict``
     {"recommended": bool, "reasons": [...]} and ``evaluation`` (the shares of
     :func:`harm_shares` for the start and the best gains).
     """
@@ -172,6 +233,8 @@ def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: 
         raise ParameterError(f"--min-damping {min_damping!r}: must lie in [0, 1)")
     if int(max_evaluations) < 1:
         raise ParameterError(f"--max-evaluations {max_evaluations!r}: must be >= 1")
+    if int(workers) < 1:
+        raise ParameterError(f"--workers {workers!r}: must be >= 1")
     if stripes is not None:
         stripes = tuple(float(s) for s in stripes)
         if not stripes or not all(math.isfinite(s) and 0 < s <= 10 for s in stripes):
@@ -186,11 +249,15 @@ def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: 
         raise ParameterError(f"--evaluation-records {overlap[0]}: also a training record; the "
                              "design is reported only on records the search never saw")
     cases = make_cases(records, stripes, scenario.pga, step, duration)
+    checks = make_cases(evaluation or [], stripes, scenario.pga, step, duration)
     model = PlantModel.build(configuration="amd")
     start = scenario.mrsmc_gains
     history = []
     # settling and static force are judged only on runs that reach past the quake (>= 40 s)
     late = int(round(LATE_WINDOW_S / step)) if duration >= 2 * LATE_WINDOW_S else None
+    runner = CaseRunner(cases + checks, int(workers), force_limit=force_limit,
+                        stroke_limit=stroke_limit, step=step, n=n, late=late)
+    searched = range(len(cases))
 
     def gains_of(theta) -> GainSet:
         if np.array_equal(theta, theta0):
@@ -200,26 +267,6 @@ def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: 
             start, a=math.exp(theta[0]), b=math.copysign(math.exp(theta[1]), start.b),
             C_c=math.exp(theta[2]), w1=theta[3], w2=theta[4],
             T_f=math.exp(theta[5]) if lag else 0.0, q2=theta[6] if lag else 0.0)
-
-    def run_case(g: GainSet, case) -> dict:
-        plant, actuator = limited_plant(force_limit, stroke_limit)
-        out = closed_loop_inprocess(plant, model, g, case["a_g"], step, n,
-                                    force_limit=force_limit, stroke_limit=stroke_limit,
-                                    stop_drift=1.0, actuator=actuator)
-        r = out["response"][: out["steps"] + 1]
-        U = r[:, RESPONSE["actuator"].start]
-        res = {"record": case["name"], "diverged": out["steps"] < n,
-               "peak_stroke_m": float(np.max(np.abs(r[:, 3]))),
-               "peak_force_N": float(np.max(np.abs(out["U"]))),
-               "peak_endstop_force_N": float(np.max(np.abs(r[:, _STOP]))),
-               **_ratios(r[:, _DRIFT], r[:, _ACC][:, :3], case["ref"])}
-        if not res["diverged"] and late:          # the record's after-quake part is in the run
-            res["settling_ratio"] = settling_ratio(r[:, _DRIFT])
-            res["settled"] = res["settling_ratio"] < SETTLING_FRACTION
-            if late:
-                res["static_force_share"] = float(np.mean(np.abs(U[-late:]))
-                                                  / max(np.max(np.abs(U)), 1e-300))
-        return res
 
     def objective(theta) -> float:
         g = gains_of(theta)
@@ -238,7 +285,7 @@ def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: 
         if zeta < min_damping:                             # the damping constraint
             return rejected(20.0 + 100.0 * (min_damping - zeta),
                             f"zero-dynamics damping ratio {zeta:.3f} < {min_damping:g}", zeta)
-        runs = [run_case(g, c) for c in cases]
+        runs = runner(g, searched)
         per_case = []
         for r in runs:
             r["min_damping_ratio"] = zeta
@@ -264,20 +311,28 @@ def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: 
                        start.w2, math.log(start.T_f) if start.T_f > 0 else 0.0, start.q2])
     simplex = theta0 + np.vstack([np.zeros(7), np.diag(SIMPLEX_STEPS)])
     t0 = time.perf_counter()
-    res = minimize(objective, theta0, method="Nelder-Mead",
-                   options={"maxfev": int(max_evaluations), "xatol": 1e-3, "fatol": 1e-4,
-                            "initial_simplex": simplex})
+    try:
+        res = minimize(objective, theta0, method="Nelder-Mead",
+                       options={"maxfev": int(max_evaluations), "xatol": 1e-3, "fatol": 1e-4,
+                                "initial_simplex": simplex})
+        search_wall = time.perf_counter() - t0
+        admissible = [h for h in history if h["admissible"]]
+        best = min(admissible or history, key=lambda h: h["J"]) if history else None
+        shown = None
+        if best is not None and checks:
+            shown = evaluation_report(evaluation, checks, runner, range(len(cases), len(
+                cases) + len(checks)), start, GainSet(**best["gains"]))
+    finally:
+        runner.close()
     if progress:
         print(file=sys.stderr)
-    admissible = [h for h in history if h["admissible"]]
-    best = min(admissible or history, key=lambda h: h["J"]) if history else None
     report = {"limits": {"force_limit_N": force_limit, "stroke_limit_m": stroke_limit},
               "min_damping_ratio": min_damping, "tune_duration_s": duration,
               "training_records": [r.name for r in records],
               "stripes": None if stripes is None else list(stripes),
               "training_cases": [c["name"] for c in cases],
               "start_gains": dataclasses.asdict(start), "evaluations": len(history),
-              "search_wall_s": time.perf_counter() - t0,
+              "search_wall_s": search_wall, "workers": int(workers),
               "objective": "(median + max)/2 over the cases of: mean over stories of "
                            "(peak/peak_TMD + L2/L2_TMD)/2 + mean over floors of "
                            f"peak_acc/peak_acc_TMD / 2 + {AIM_WEIGHT:g} x every such ratio's "
@@ -289,9 +344,8 @@ def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: 
         reasons.insert(0, "no evaluated gain set met the hard constraints")
     if best is not None:
         reasons += harm_reasons(best["runs"], force_limit, stroke_limit, min_damping)
-    if best is not None and evaluation:
-        report["evaluation"] = evaluate_on(evaluation, stripes, scenario, duration, start,
-                                           GainSet(**best["gains"]), run_case)
+    if shown is not None:
+        report["evaluation"] = shown
     if confirm and best is not None and not reasons:
         sc = dataclasses.replace(scenario, force_limit=force_limit, stroke_limit=stroke_limit,
                                  faults=[], controller=ControllerChoice("mrsmc", "tuned",
@@ -351,14 +405,14 @@ def harm_reasons(runs: list[dict], force_limit: float, stroke_limit: float,
     return out
 
 
-def evaluate_on(records: list, stripes, scenario: Scenario, duration: float, start: GainSet,
-                best: GainSet, run_case) -> dict:
-    """The start and the best gains on ``records`` (never searched on) at the search's
-    stripes and duration, true states: their :func:`harm_shares` and every case's ratios."""
-    cases = make_cases(records, stripes, scenario.pga, scenario.step, duration)
+def evaluation_report(records: list, cases: list[dict], runner: CaseRunner, indices,
+                      start: GainSet, best: GainSet) -> dict:
+    """The start and the best gains on the evaluation ``cases`` (records never searched
+    on; the search's stripes and duration, true states): their :func:`harm_shares` and
+    every case's ratios."""
     out = {"records": [r.name for r in records], "cases": [c["name"] for c in cases]}
     for label, g in (("start", start), ("best", best)):
-        runs = [run_case(g, c) for c in cases]
+        runs = runner(g, indices)
         out[label] = {"shares": harm_shares(runs), "runs": runs}
     return out
 
@@ -405,7 +459,8 @@ def cmd_tune_mrsmc(args, scenario: Scenario) -> int:
         report = tune(scenario, args.force_limit, args.stroke_limit, args.tune_duration,
                       args.max_evaluations, tmp, confirm=not args.no_confirm,
                       fmu_dir=Path(args.fmus), progress=not args.quiet, training=training,
-                      min_damping=args.min_damping, stripes=stripes, evaluation=evaluation)
+                      min_damping=args.min_damping, stripes=stripes, evaluation=evaluation,
+                      workers=args.workers)
         confirmation = (json.loads((tmp / "confirm" / "metrics.json").read_text())
                         if "confirmation" in report else None)
     b = report["best"]
