@@ -160,3 +160,16 @@ def test_two_worker_processes_search_exactly_as_one(tmp_path):
     assert one["best"] == two["best"]
     assert one["evaluation"] == two["evaluation"]
     assert one["verdict"] == two["verdict"]
+
+
+def test_settling_is_judged_only_where_the_run_goes_on_past_the_record():
+    """Settling and static force need the 20 s window after the record's end: a 45 s run
+    of El Centro (53.7 s) has none of it, an 80 s run has 26 s."""
+    from amd_cosim.tuning.mrsmc import make_cases, run_case
+    rec = load_record("elcentro")
+    for duration, judged in ((45.0, False), (80.0, True)):
+        (case,) = make_cases([rec], None, 4.9, 0.001, duration)
+        assert case["after_record_s"] == pytest.approx(duration - rec.duration)
+        r = run_case(GAIN_SETS["practical"], case, 1e6, 0.7, 0.001, int(duration * 1000),
+                     20000)
+        assert ("settled" in r and "static_force_share" in r) == judged, duration

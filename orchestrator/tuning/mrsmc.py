@@ -113,8 +113,9 @@ def violations(r: dict, force_limit: float, stroke_limit: float, min_damping: fl
 
 def make_cases(records: list, stripes, pga: float, step: float, duration: float) -> list[dict]:
     """One case per record x stripe (``stripes`` None: each record at ``pga``), with its
-    ground acceleration on the step grid and the TMD's peak and L2 drifts and peak floor
-    accelerations (the references of the ratios)."""
+    ground acceleration on the step grid, the seconds of the run after the record's end
+    (``after_record_s``, negative if the run ends first) and the TMD's peak and L2 drifts
+    and peak floor accelerations (the references of the ratios)."""
     n = int(round(duration / step))
     cases = []
     for rec in records:
@@ -123,7 +124,7 @@ def make_cases(records: list, stripes, pga: float, step: float, duration: float)
             a_g = rec.scaled_to(level).on_grid(step, duration)
             tmd = simulate(PlantModel.build(configuration="tmd"), a_g[:n], step)
             cases.append({"name": rec.name if stripe is None else f"{rec.name} @ {stripe:g}",
-                          "a_g": a_g,
+                          "a_g": a_g, "after_record_s": duration - rec.duration,
                           "ref": {"peak": np.max(np.abs(tmd[:, _DRIFT]), axis=0),
                                   "l2": np.sqrt(np.sum(tmd[:, _DRIFT] ** 2, axis=0)),
                                   "acc": np.max(np.abs(tmd[:, _ACC][:, :3]), axis=0)}})
@@ -134,7 +135,8 @@ def run_case(g: GainSet, case: dict, force_limit: float, stroke_limit: float, st
              n: int, late: int | None) -> dict:
     """One closed-loop run of gains ``g`` on ``case`` (true states, the limits in the plant and
     the controller): divergence, peak stroke, force and end-stop force, the ratios to the
-    TMD's, and (``late`` steps of after-quake window) settling and static force."""
+    TMD's, and, where the run goes on for at least ``late`` steps after the record's end
+    (the after-quake window), settling and static force."""
     plant, actuator = limited_plant(force_limit, stroke_limit)
     out = closed_loop_inprocess(plant, PlantModel.build(configuration="amd"), g, case["a_g"],
                                 step, n, force_limit=force_limit, stroke_limit=stroke_limit,
@@ -146,7 +148,8 @@ def run_case(g: GainSet, case: dict, force_limit: float, stroke_limit: float, st
            "peak_force_N": float(np.max(np.abs(out["U"]))),
            "peak_endstop_force_N": float(np.max(np.abs(r[:, _STOP]))),
            **_ratios(r[:, _DRIFT], r[:, _ACC][:, :3], case["ref"])}
-    if not res["diverged"] and late:          # the record's after-quake part is in the run
+    after = case.get("after_record_s", math.inf)
+    if not res["diverged"] and late and after >= late * step:   # the after-quake part is in the run
         res["settling_ratio"] = settling_ratio(r[:, _DRIFT])
         res["settled"] = res["settling_ratio"] < SETTLING_FRACTION
         res["static_force_share"] = float(np.mean(np.abs(U[-late:]))
@@ -253,7 +256,8 @@ def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: 
     model = PlantModel.build(configuration="amd")
     start = scenario.mrsmc_gains
     history = []
-    # settling and static force are judged only on runs that reach past the quake (>= 40 s)
+    # settling and static force are judged only on runs of 40 s or more, and there only on
+    # the cases whose run goes on for the 20 s window after the record ends
     late = int(round(LATE_WINDOW_S / step)) if duration >= 2 * LATE_WINDOW_S else None
     runner = CaseRunner(cases + checks, int(workers), force_limit=force_limit,
                         stroke_limit=stroke_limit, step=step, n=n, late=late)
