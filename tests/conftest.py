@@ -113,3 +113,14 @@ def expect_clean_exit(proc, what: str) -> None:
         return
     pytest.fail(f"{what} exited {proc.returncode}: {(proc.stdout or '')[-1000:]}"
                 f"{(proc.stderr or '')[-2000:]}")
+
+
+def range_case_criterion(r: dict) -> float:
+    """A range tune's per-case criterion written out by hand (tuning/cases.py's
+    case_criterion): mean over stories of (peak + L2)/2 over the TMD's, half the mean
+    floor acceleration ratio, 10 x every ratio's excess over 0.98."""
+    import numpy as np
+    pk, l2 = np.array(r["peak_amd_over_tmd"]), np.array(r["l2_amd_over_tmd"])
+    acc = np.array(r["peak_acc_amd_over_tmd"])
+    ex = np.maximum(0.0, np.concatenate([pk, l2, acc]) - 0.98)
+    return float(np.mean((pk + l2) / 2) + 0.5 * np.mean(acc) + 10 * np.sum(ex))

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from conftest import run_cli
+from conftest import range_case_criterion, run_cli
 from amd_cosim.controllers.setup import ControllerChoice
 from amd_cosim.evaluation.protocol import role_records
 from amd_cosim.evaluation.scenario import Scenario
@@ -70,15 +70,9 @@ def test_the_objective_is_median_plus_worst_and_evaluation_is_never_searched(tmp
     assert plain["best"]["gains"] == with_eval["best"]["gains"]
     assert "evaluation" not in plain
 
-    def case_J(r):
-        pk, l2 = np.array(r["peak_amd_over_tmd"]), np.array(r["l2_amd_over_tmd"])
-        acc = np.array(r["peak_acc_amd_over_tmd"])
-        ex = np.maximum(0.0, np.concatenate([pk, l2, acc]) - 0.98)
-        return np.mean((pk + l2) / 2) + 0.5 * np.mean(acc) + 10 * np.sum(ex)
-
     b = with_eval["best"]
     assert len(b["runs"]) == 4
-    js = [case_J(r) for r in b["runs"]]
+    js = [range_case_criterion(r) for r in b["runs"]]
     penalty = 10.0 * len(b["violations"])
     assert b["J"] == pytest.approx(0.5 * (np.median(js) + max(js)) + penalty, rel=1e-12)
     e = with_eval["evaluation"]
@@ -133,7 +127,7 @@ def test_the_command_defaults_to_the_training_records_at_the_stripes():
      "--evaluation-records p695-ff:RSN1602:a: also a training record"),
     (("--workers", "0"), "--workers 0: at least 1 process"),
     (("--controller", "lqg", "--stripes", "0.5"),
-     "--stripes 0.5: only the MRSMC's search takes stripes"),
+     "--stripes 0.5: only the MRSMC's and the MPC's searches take stripes"),
 ])
 def test_bad_range_options_are_refused_before_any_work(tmp_path, args, message):
     out = tmp_path / "t"

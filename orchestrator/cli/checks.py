@@ -326,22 +326,26 @@ def _record_list(option: str, value, refuse) -> None:
             raise UsageError(option, r, str(exc)) from None
 
 
+#: the controllers whose tune runs over training records x stripes (tuning/cases.py)
+RANGE_TUNES = ("mrsmc", "mpc")
+
+
 @check("training_records")
 def _training_records(value, args, ctx):
     if value is None:
         return
     from ..tuning.lqg import COMPARISON_RECORDS
     _record_list("--training-records", value, lambda r: (
-        "a comparison record, never used for the search"
-        if r in COMPARISON_RECORDS and args.controller == "mrsmc" else None))
+        "a comparison record, never used for the search" if r in COMPARISON_RECORDS else None))
 
 
 @check("stripes")
 def _stripes(value, args, ctx):
     if value is None or value == "pga":
         return
-    if args.controller != "mrsmc":
-        raise UsageError("--stripes", value, "only the MRSMC's search takes stripes")
+    if args.controller not in RANGE_TUNES:
+        raise UsageError("--stripes", value, "only the MRSMC's and the MPC's searches take "
+                         "stripes")
     for v in str(value).split(","):
         try:
             x = float(v)
@@ -356,9 +360,9 @@ def _stripes(value, args, ctx):
 def _evaluation_records(value, args, ctx):
     if value is None:
         return
-    if args.controller != "mrsmc":
-        raise UsageError("--evaluation-records", value, "only the MRSMC's search reports on "
-                         "evaluation records")
+    if args.controller not in RANGE_TUNES:
+        raise UsageError("--evaluation-records", value, "only the MRSMC's and the MPC's "
+                         "searches report on evaluation records")
     if value.strip() == "none":
         return
     from ..tuning.lqg import TRAINING_RECORDS
@@ -520,6 +524,9 @@ def check_tune_sets(args, ctx) -> None:
     if getattr(args, "controller", None) == "lqg":
         from ..tuning.lqg import _FIXED
         settable = _FIXED
+    elif getattr(args, "controller", None) == "mpc":
+        from ..tuning.mpc import FIXED
+        settable = FIXED
     for (inst, name), item in ctx.set_items.items():
         if inst == "controller" and name in settable:
             continue

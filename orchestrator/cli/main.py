@@ -481,35 +481,37 @@ def make_parser() -> argparse.ArgumentParser:
                 figures=True, overwrite=True)
     p.set_defaults(func=cmd_identify)
 
-    p = command("tune", "search MRSMC (or LQG) gains under force and stroke limits",
+    p = command("tune", "search MRSMC, LQG or MPC gains under force and stroke limits",
                 "Search the MRSMC gains in-process with the true states over the first "
                 "--tune-duration seconds of each training record at each stripe, for the "
                 "median and the worst case, report the design on evaluation records, then "
                 "confirm the best through the FMUs with the UKF over the whole --duration of "
-                "--record (none, tmd, amd). With --controller lqg the LQG's weights are "
-                "searched on the training records instead.")
+                "--record (none, tmd, amd). --controller mpc searches the MPC's weights the "
+                "same way, the MPC on its own Kalman filter and the noisy accelerometers. With "
+                "--controller lqg the LQG's weights are searched on the training records at "
+                "--pga instead.")
     _add_record_options(p)
     p.add_argument("--tune-duration", type=float, default=None, metavar="S",
                    help="seconds of each training record a search run covers (default: the "
-                        "whole --duration for the MRSMC; for --controller lqg each whole training "
+                        "whole --duration for the MRSMC and the MPC; for --controller lqg each whole training "
                         "record and 30 s of free vibration); --duration is also the length of "
                         "the confirmation run")
     p.add_argument("--training-records", default=None, metavar="R1,R2",
                    help="comma list of records to optimise on, never a comparison record "
                         "(default: the LQG's nine training records, for both controllers)")
     p.add_argument("--stripes", default=None, metavar="X1,X2|pga",
-                   help="MRSMC: every training record at each of these Sa(T1) multiples of the "
+                   help="MRSMC, MPC: every training record at each of these Sa(T1) multiples of the "
                         "risk protocol's reference (8.777 m/s2), or pga: each at --pga "
                         "(default: 0.2,0.7,1.4)")
     p.add_argument("--evaluation-records", default=None, metavar="R1,R2|none",
-                   help="MRSMC: records the design is reported on, never searched on "
+                   help="MRSMC, MPC: records the design is reported on, never searched on "
                         "(default: every 6th of the risk protocol's evaluation records)")
     p.add_argument("--min-damping", type=float, default=0.05, metavar="ZETA",
                    help="least damping ratio of every zero-dynamics mode")
     p.add_argument("--max-evaluations", type=int, default=80, metavar="N",
                    help="number of closed-loop runs the search may use")
     p.add_argument("--workers", type=int, default=1, metavar="N",
-                   help="MRSMC: processes running a design's cases side by side (the search "
+                   help="MRSMC, MPC: processes running a design's cases side by side (the search "
                         "and its result are the same for any N)")
     from ..controllers import CONTROLLERS
     tunable = [n for n, s in CONTROLLERS.items() if s.tune]
@@ -519,8 +521,8 @@ def make_parser() -> argparse.ArgumentParser:
     _add_controller_options(p, 1.0e6, 0.7)
     p.add_argument("--no-confirm", action="store_true",
                    help="skip the confirmation through the FMUs")
-    _add_set(p, "controller (only the LQG's fixed design parameters: the search runs on the "
-                "nominal plant and estimator)", "controller.stroke_brake=0.5")
+    _add_set(p, "controller (only the LQG's or the MPC's fixed design parameters: the search "
+                "runs on the nominal plant and estimator)", "controller.stroke_brake=0.5")
     _add_common(p, "results folder (default: results/<scenario>_tune)", overwrite=True)
     p.set_defaults(func=cmd_tune)
 

@@ -204,6 +204,8 @@ def load_gains(path: Path, spec: ControllerSpec) -> dict:
         found = best.get("parameters", best.get("gains"))
         if data.get("controller", "mrsmc") != spec.name:
             raise ValueError(f"it was tuned for {data.get('controller', 'mrsmc')}")
+        if not data.get("verdict", {}).get("recommended", True):
+            raise ValueError("its verdict is not 'recommended'")
         values = {k: float(v) for k, v in dict(found).items()}
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
         raise SystemStructureError(f"--gains {path}: not a tune.json of {spec.name} ({exc})") from None

@@ -56,7 +56,7 @@ CONTROLLERS = {
                 "reference_stroke", "U_unlimited", "safe_mode"),
         final=("saturated_steps", "safe_mode", "safe_mode_at", "safe_mode_reason"), oracle=True,
         label="MRSMC", tune="tuning.mrsmc:cmd_tune_mrsmc",
-        tune_summary="gains on --record or training records, true states"),
+        tune_summary="gains on training records at stripes, true states"),
     "lqg": ControllerSpec(
         "lqg", "LQGController", "lqg", "lqg", "amd_lqg", {"default": _lqg_gains(LQGWeights())},
         "LQG (H2) acceleration feedback: LQR on the linearised frame, steady-state Kalman filter",
@@ -72,6 +72,7 @@ CONTROLLERS = {
                 "solve_iterations", "stroke_slack"),
         final=("saturated_steps", "refused_measurements", "failed_solves", "safe_mode",
                "safe_mode_at", "safe_mode_reason"), noise_parameter="noise_rms",
-        step_parameter="design_step", label="MPC"),
+        step_parameter="design_step", label="MPC", tune="tuning.mpc:cmd_tune_mpc",
+        tune_summary="weights on training records at stripes, its own Kalman filter"),
 }
 DEFAULT_CONTROLLER = "mrsmc"

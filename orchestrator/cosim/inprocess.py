@@ -184,14 +184,15 @@ def closed_loop_inprocess(plant: PlantModel, controller_model: PlantModel, gains
 
 def measured_loop_inprocess(plant: PlantModel, controller, a_g: np.ndarray, step: float,
                             n_steps: int, noise_rms: float = 0.0, noise_seed: int = 0,
-                            stop_drift: float = np.inf) -> dict:
+                            stop_drift: float = np.inf, actuator=None) -> dict:
     """Plant, then a controller fed the four measured accelerations only (no estimator).
 
     ``controller.step(y)`` takes the measured absolute accelerations at t_k+1 and
-    returns U for the next step (the LQG core; same order and timing as the fmpy
+    returns U for the next step (the LQG and MPC cores; same order and timing as the fmpy
     master). Stops early when an interstory drift exceeds ``stop_drift`` (m).
+    ``actuator``: the plant's :class:`Actuator` (default ideal).
     """
-    sim = PlantSimulator(plant, noise_rms=noise_rms, noise_seed=noise_seed)
+    sim = PlantSimulator(plant, noise_rms=noise_rms, noise_seed=noise_seed, actuator=actuator)
     meas_sl = RESPONSE["measured_acceleration"]
 
     def control(k, r, out):
