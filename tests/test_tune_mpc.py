@@ -88,6 +88,12 @@ def test_the_search_objective_its_evaluation_and_two_workers(tmp_path):
     assert len(js) == 4
     assert b["J"] == pytest.approx(0.5 * (np.median(js) + max(js)) + 10 * len(b["violations"]),
                                    rel=1e-12)
+    # the training shares of the start (evaluated first) and of the best, from their runs
+    t = plain["training_shares"]
+    assert t["best"]["J"] == b["J"]
+    assert t["best"]["shares"]["worst_peak_ratio"] == max(max(r["peak_amd_over_tmd"])
+                                                          for r in b["runs"])
+    assert t["start"]["shares"]["cases"] == 4
     e = with_eval["evaluation"]
     assert e["cases"] == [f"{EVAL[0]} @ 0.3", f"{EVAL[0]} @ 1"]
     for label in ("start", "best"):

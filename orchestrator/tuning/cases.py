@@ -315,6 +315,25 @@ def check_stripes(stripes):
     return stripes
 
 
+def training_shares(history: list, best: dict | None) -> dict:
+    """The do-no-harm shares on the search's own cases of its first design (the start, which
+    Nelder-Mead evaluates first) and of the ``best``: what the search bought where it looked
+    (a design refused before it ran has no shares)."""
+    start = history[0] if history else None
+    return {label: {"J": h["J"], "shares": harm_shares(h["runs"])}
+            for label, h in (("start", start), ("best", best)) if h is not None and h["runs"]}
+
+
+def print_training(report: dict) -> None:
+    """The command's lines for the start and the best design on the training cases."""
+    for label, h in report.get("training_shares", {}).items():
+        s = h["shares"]
+        print(f"  {label:<5}  on the {s['cases']} training cases: J = {h['J']:.4f}, peak "
+              f"{100 * s['peak']:5.1f} % (<= 1.05 x: {100 * s['peak_105']:5.1f} %), L2 "
+              f"{100 * s['l2']:5.1f} %, floor acc. {100 * s['acc']:5.1f} %; worst "
+              f"{s['worst_peak_ratio']:.3f} ({s['worst_case']})")
+
+
 def print_evaluation(report: dict) -> None:
     """The command's lines for the design on its evaluation records (start and best)."""
     e = report["evaluation"]
@@ -333,6 +352,7 @@ def print_verdict(report: dict, confirmation: dict | None, out, confirmed_how: s
                   gains_option: str) -> int:
     """The command's lines after the search's: the evaluation records, the confirmation's
     summary, the verdict with its reasons; the exit status (1: refused)."""
+    print_training(report)
     if "evaluation" in report:
         print_evaluation(report)
     if confirmation is not None:

@@ -46,7 +46,8 @@ from ..cosim.inprocess import measured_loop_inprocess
 from ..evaluation.scenario import LATE_WINDOW_S, Scenario, run_scenario
 from .cases import (OBJECTIVE_TEXT, CaseRunner, check_stripes, default_evaluation_records,
                     evaluation_report, hard_violations, harm_reasons, make_cases, nelder_mead,
-                    parse_stripes, print_verdict, range_objective, run_outcome, split_ids)
+                    parse_stripes, print_verdict, range_objective, run_outcome, split_ids,
+                    training_shares)
 from .lqg import COMPARISON_RECORDS, TRAINING_RECORDS, plant_model
 
 #: the searched weights (log10), then the design stiffness ratio (linear, clipped)
@@ -184,7 +185,8 @@ def tune_mpc(scenario: Scenario, force_limit: float, stroke_limit: float, durati
               "evaluations": len(history), "search_wall_s": search_wall, "workers": int(workers),
               "objective": OBJECTIVE_TEXT + "; the MPC on its Kalman filter and the noisy "
                            "accelerometers; +10 per violated hard constraint",
-              "best": {**best, "parameters": parameters}, "scipy_message": str(res.message)}
+              "best": {**best, "parameters": parameters}, "scipy_message": str(res.message),
+              "training_shares": training_shares(history, best)}
     reasons = list(best["violations"])
     if not best["admissible"]:
         reasons.insert(0, "no evaluated design met the hard constraints")
@@ -249,8 +251,8 @@ def cmd_tune_mpc(args, scenario: Scenario) -> int:
     training = [load_record(r) for r in split_ids(args.training_records, TRAINING_RECORDS)]
     evaluation = [load_record(r) for r in split_ids(args.evaluation_records,
                                                     default_evaluation_records())]
-    with result_folder(Path(args.out) if args.out else Path("results") / f"{scenario.name}_tune_mpc",
-                       args.overwrite) as (tmp, out):
+    default_out = Path("results") / f"{scenario.name}_tune_mpc"
+    with result_folder(Path(args.out) if args.out else default_out, args.overwrite) as (tmp, out):
         report = tune_mpc(scenario, args.force_limit, args.stroke_limit, args.tune_duration,
                           args.max_evaluations, tmp, confirm=not args.no_confirm,
                           fmu_dir=Path(args.fmus), progress=not args.quiet, training=training,

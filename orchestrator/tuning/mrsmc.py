@@ -46,8 +46,8 @@ from ..evaluation.scenario import LATE_WINDOW_S, Scenario, run_scenario
 from .cases import (AIM_MARGIN, AIM_WEIGHT, CASE_BOUND, CASE_SHARE, OBJECTIVE_TEXT,  # noqa: F401
                     STATIC_FORCE_SHARE, STRIPES, CaseRunner, case_criterion, check_stripes,
                     default_evaluation_records, evaluation_report, hard_violations, harm_reasons,
-                    harm_shares, make_cases, nelder_mead, parse_stripes, print_verdict, range_objective,
-                    ratios, run_outcome, split_ids, violations)
+                    harm_shares, make_cases, nelder_mead, parse_stripes, print_verdict,
+                    range_objective, ratios, run_outcome, split_ids, training_shares, violations)
 
 #: Nelder-Mead's first simplex: steps in log a, log |b|, log C_c, w_1, w_2, log T_f, q_2
 SIMPLEX_STEPS = [0.4, 0.4, 0.4, 0.2, 1.0, 0.4, 0.3]
@@ -184,7 +184,8 @@ def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: 
               "start_gains": dataclasses.asdict(start), "evaluations": len(history),
               "search_wall_s": search_wall, "workers": int(workers),
               "objective": OBJECTIVE_TEXT + "; true states; +10 per violated hard constraint",
-              "best": best, "scipy_message": str(res.message)}
+              "best": best, "scipy_message": str(res.message),
+              "training_shares": training_shares(history, best)}
     reasons = ["no gain set could be evaluated"] if best is None else list(best["violations"])
     if best is not None and not best["admissible"]:
         reasons.insert(0, "no evaluated gain set met the hard constraints")
