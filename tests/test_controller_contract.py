@@ -372,7 +372,7 @@ def test_every_registry_entry_names_what_exists(fmus):
         if spec.tune:
             module, function = spec.tune.split(":")
             assert callable(getattr(importlib.import_module(f"amd_cosim.{module}"), function))
-    assert {n for n, s in CONTROLLERS.items() if s.tune} == {"mrsmc", "lqg"}
+    assert {n for n, s in CONTROLLERS.items() if s.tune} == {"mrsmc", "lqg", "mpc"}
     # ``estimator`` (checked before any FMU is built) is what the built FMU's wiring says
     for name, spec in CONTROLLERS.items():
         assert resolve(name, fmus).needs_estimator == spec.estimator, name
