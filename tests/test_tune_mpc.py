@@ -107,16 +107,18 @@ def test_the_search_objective_its_evaluation_and_two_workers(tmp_path):
 
 
 @pytest.mark.parametrize("kw, message", [
-    (dict(training=[load_record("elcentro-s00e")]), "--training-records elcentro-s00e: a "
-                                                    "comparison record"),
-    (dict(training=[load_record(TRAIN[0])], evaluation=[load_record(TRAIN[0])]),
+    (dict(training=["elcentro-s00e"]), "--training-records elcentro-s00e: a comparison record"),
+    (dict(training=[TRAIN[0]], evaluation=[TRAIN[0]]),
      f"--evaluation-records {TRAIN[0]}: also a training record"),
-    (dict(training=[load_record("elcentro")]), "--training-records elcentro: a comparison"),
-    (dict(training=[load_record(TRAIN[0])], stripes=(0.2, -1.0)), "--stripes 0.2,-1.0"),
-    (dict(training=[load_record(TRAIN[0])], workers=0), "--workers 0"),
+    (dict(training=["elcentro"]), "--training-records elcentro: a comparison"),
+    (dict(training=[TRAIN[0]], stripes=(0.2, -1.0)), "--stripes 0.2,-1.0"),
+    (dict(training=[TRAIN[0]], workers=0), "--workers 0"),
 ])
 def test_bad_input_is_refused_before_any_run(tmp_path, kw, message):
     from amd_cosim.tuning.mpc import tune_mpc
+    for key in ("training", "evaluation"):
+        if key in kw:
+            kw[key] = [load_record(r) for r in kw[key]]
     with pytest.raises(ParameterError, match=message):
         tune_mpc(_scenario(), 1e6, 0.7, 4.0, 2, tmp_path / "x", confirm=False, progress=False,
                  **kw)
