@@ -125,6 +125,16 @@ def test_bad_input_is_refused_before_any_run(tmp_path, kw, message):
     assert not (tmp_path / "x").exists()
 
 
+def test_a_fixed_parameter_the_mpc_refuses_is_an_error_before_any_run(tmp_path):
+    from amd_cosim.tuning.mpc import tune_mpc
+    sc = Scenario(record=load_record("elcentro"), duration=4.0, controller=ControllerChoice("mpc"),
+                  sets={"controller": {"stroke_margin": 0.8}})
+    with pytest.raises(ParameterError, match="stroke_margin = 0.8: must be below the stroke"):
+        tune_mpc(sc, 1e6, 0.7, 4.0, 2, tmp_path / "x", confirm=False, progress=False,
+                 training=[load_record(TRAIN[0])])
+    assert not (tmp_path / "x").exists()
+
+
 @pytest.mark.parametrize("args, message", [
     (("--set", "controller.horizon=0"), "horizon = 0: must be a whole number in [1, 400]"),
     (("--set", "controller.drift_weight_1=2"),

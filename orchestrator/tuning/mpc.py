@@ -124,6 +124,10 @@ def tune_mpc(scenario: Scenario, force_limit: float, stroke_limit: float, durati
                              "is confirmed on (--record), never used for the search")
     start = dataclasses.replace(MPCWeights(noise_rms=scenario.estimator.noise_rms),
                                 **fixed_parameters(scenario)).validate()
+    # the start design as the controller builds it (a fixed parameter it refuses, e.g. a
+    # stroke margin beyond the limit, is an error here, before any run)
+    MPCController(PlantModel.build(configuration="amd"), start, scenario.step, force_limit,
+                  stroke_limit)
     step = scenario.step
     n = int(round(duration / step))
     cases = make_cases(records, stripes, scenario.pga, step, duration, stroke_limit)
@@ -144,9 +148,10 @@ def tune_mpc(scenario: Scenario, force_limit: float, stroke_limit: float, durati
     def objective(theta) -> float:
         w = weights_of(theta)
         entry = {"parameters": {k: getattr(w, k) for k in TUNED}}
-        try:
-            w.validate()
-        except ParameterError as exc:
+        try:                                   # designed once here: refused before any run
+            MPCController(PlantModel.build(configuration="amd"), w.validate(), step,
+                          force_limit, stroke_limit)
+        except (ParameterError, ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
             history.append({**entry, "J": 100.0, "admissible": False,
                             "violations": [f"refused by the controller: {exc}"], "runs": []})
             return 100.0
