@@ -303,6 +303,25 @@ def parse_stripes(value: str | None):
     return STRIPES if value is None else tuple(float(v) for v in value.split(","))
 
 
+def check_search_options(scenario, force_limit: float, stroke_limit: float,
+                         duration: float | None, max_evaluations: int, workers: int) -> float:
+    """The options every range tune takes, checked before any work (a ParameterError naming
+    the option); returns the run length, ``duration`` or the scenario's whole one."""
+    from amdcosim_physics import ParameterError
+    if not (force_limit > 0 and math.isfinite(force_limit)):
+        raise ParameterError(f"--force-limit {force_limit!r}: must be a positive number (N)")
+    if not (stroke_limit > 0 and math.isfinite(stroke_limit)):
+        raise ParameterError(f"--stroke-limit {stroke_limit!r}: must be a positive number (m)")
+    duration = scenario.duration if duration is None else duration
+    if not (0 < duration <= scenario.duration):
+        raise ParameterError(f"--tune-duration {duration!r}: must lie in (0, --duration]")
+    if int(max_evaluations) < 1:
+        raise ParameterError(f"--max-evaluations {max_evaluations!r}: must be >= 1")
+    if int(workers) < 1:
+        raise ParameterError(f"--workers {workers!r}: must be >= 1")
+    return duration
+
+
 def check_stripes(stripes):
     """``stripes`` as a tuple of floats in (0, 10], or a ParameterError naming them."""
     from amdcosim_physics import ParameterError

@@ -44,8 +44,8 @@ from amdcosim_physics import Actuator, MPCController, MPCWeights, ParameterError
 from ..controllers.setup import ControllerChoice, EstimatorOptions
 from ..cosim.inprocess import measured_loop_inprocess
 from ..evaluation.scenario import LATE_WINDOW_S, Scenario, run_scenario
-from .cases import (OBJECTIVE_TEXT, CaseRunner, check_stripes, default_evaluation_records,
-                    evaluation_report, hard_violations, harm_reasons, make_cases, nelder_mead,
+from .cases import (OBJECTIVE_TEXT, CaseRunner, check_search_options, check_stripes,
+                    default_evaluation_records, evaluation_report, hard_violations, harm_reasons, make_cases, nelder_mead,
                     parse_stripes, print_verdict, range_objective, run_outcome, split_ids,
                     training_shares)
 from .lqg import COMPARISON_RECORDS, TRAINING_RECORDS, plant_model
@@ -96,16 +96,8 @@ def tune_mpc(scenario: Scenario, force_limit: float, stroke_limit: float, durati
     """Search, verdict, confirmation (the module doc); ``training`` and ``evaluation`` lists of
     :class:`GroundMotion`, ``stripes`` Sa(T1) multiples (None: each record at the scenario's
     PGA). Returns the report written to ``tune.json`` or ``tune_refused.json``."""
-    for name, v in (("--force-limit", force_limit), ("--stroke-limit", stroke_limit)):
-        if not (v > 0 and math.isfinite(v)):
-            raise ParameterError(f"{name} {v!r}: must be a positive number (N, m)")
-    duration = scenario.duration if duration is None else duration
-    if not (0 < duration <= scenario.duration):
-        raise ParameterError(f"--tune-duration {duration!r}: must lie in (0, --duration]")
-    if int(max_evaluations) < 1:
-        raise ParameterError(f"--max-evaluations {max_evaluations!r}: must be >= 1")
-    if int(workers) < 1:
-        raise ParameterError(f"--workers {workers!r}: must be >= 1")
+    duration = check_search_options(scenario, force_limit, stroke_limit, duration,
+                                    max_evaluations, workers)
     stripes = check_stripes(stripes)
     records = list(training or [])
     if not records:

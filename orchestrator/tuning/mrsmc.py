@@ -44,7 +44,8 @@ from ..controllers.setup import ControllerChoice
 from ..cosim.inprocess import closed_loop_inprocess
 from ..evaluation.scenario import LATE_WINDOW_S, Scenario, run_scenario
 from .cases import (AIM_MARGIN, AIM_WEIGHT, CASE_BOUND, CASE_SHARE, OBJECTIVE_TEXT,  # noqa: F401
-                    STATIC_FORCE_SHARE, STRIPES, CaseRunner, case_criterion, check_stripes,
+                    STATIC_FORCE_SHARE, STRIPES, CaseRunner, case_criterion, check_search_options,
+                    check_stripes,
                     default_evaluation_records, evaluation_report, hard_violations, harm_reasons,
                     harm_shares, make_cases, nelder_mead, parse_stripes, print_verdict,
                     range_objective, ratios, run_outcome, split_ids, training_shares, violations)
@@ -88,19 +89,10 @@ def tune(scenario: Scenario, force_limit: float, stroke_limit: float, duration: 
     {"recommended": bool, "reasons": [...]} and ``evaluation`` (the shares of
     :func:`harm_shares` for the start and the best gains).
     """
-    if not (force_limit > 0 and math.isfinite(force_limit)):
-        raise ParameterError(f"--force-limit {force_limit!r}: must be a positive number (N)")
-    if not (stroke_limit > 0 and math.isfinite(stroke_limit)):
-        raise ParameterError(f"--stroke-limit {stroke_limit!r}: must be a positive number (m)")
-    duration = scenario.duration if duration is None else duration
-    if not (0 < duration <= scenario.duration):
-        raise ParameterError(f"--tune-duration {duration!r}: must lie in (0, --duration]")
+    duration = check_search_options(scenario, force_limit, stroke_limit, duration,
+                                    max_evaluations, workers)
     if not 0 <= min_damping < 1:
         raise ParameterError(f"--min-damping {min_damping!r}: must lie in [0, 1)")
-    if int(max_evaluations) < 1:
-        raise ParameterError(f"--max-evaluations {max_evaluations!r}: must be >= 1")
-    if int(workers) < 1:
-        raise ParameterError(f"--workers {workers!r}: must be >= 1")
     stripes = check_stripes(stripes)
     step = scenario.step
     n = int(round(duration / step))
