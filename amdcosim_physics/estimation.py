@@ -137,13 +137,29 @@ else:  # pragma: no cover - exercised only where numba is absent
 
 
 @njit(cache=True)
+def _copy_rows(dst, src):
+    """dst[:] = src for 1-D arrays, as a loop: a slice assignment would compile numba's
+    broadcast check with its formatted error message (seconds of compile, never used)."""
+    for j in range(dst.shape[0]):
+        dst[j] = src[j]
+
+
+@njit(cache=True)
+def _copy_matrix(dst, src):
+    """dst[:, :] = src for 2-D arrays of the same shape (see :func:`_copy_rows`)."""
+    for i in range(dst.shape[0]):
+        for j in range(dst.shape[1]):
+            dst[i, j] = src[i, j]
+
+
+@njit(cache=True, inline="always")
 def _buf(ws, iw, i):
     """Buffer i of the work array as a (rows, cols) view."""
     j = _I_LAYOUT + 3 * i
     return _view(ws, iw[j], iw[j + 1], iw[j + 2])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _part(ws, iw, i, rows, cols):
     """The first rows * cols entries of buffer i as a contiguous (rows, cols) view."""
     return _view(ws, iw[_I_LAYOUT + 3 * i], rows, cols)
@@ -234,8 +250,8 @@ def _ukf_predict(ws, iw, a_g, U, h):
         for j in range(N_STATE):
             sigmas[r, j] = X[r, j]
     x_saved, P_saved = _buf(ws, iw, _B_X_SAVED)[0], _buf(ws, iw, _B_P_SAVED)
-    x_saved[:] = x
-    P_saved[:, :] = P
+    _copy_rows(x_saved, x)
+    _copy_matrix(P_saved, P)
     Dx, WDx = _buf(ws, iw, _B_DX), _buf(ws, iw, _B_WDX)
     _weighted_mean(W[0], sigmas, x)
     _deviations(W[1], sigmas, x, Dx, WDx)
@@ -246,8 +262,8 @@ def _ukf_predict(ws, iw, a_g, U, h):
         # are over products of the same deviations)
         finite = finite and math.isfinite(P[i, i])
     if not finite:
-        x[:] = x_saved
-        P[:, :] = P_saved
+        _copy_rows(x, x_saved)
+        _copy_matrix(P, P_saved)
         return _NOT_FINITE
     if iw[_I_REDRAW]:
         return _redraw_sigmas(ws, iw)
@@ -369,7 +385,9 @@ def _ukf_update(ws, iw, acc, a_g, U, use_z):
             s -= Ls[j, q] * w[q]
         w[j] = s / Ls[j, j]
         nis += w[j] * w[j]
-    vec[:, m:] = 0.0
+    for r in range(vec.shape[0]):
+        for j in range(m, vec.shape[1]):
+            vec[r, j] = 0.0
     for a in range(n):
         s = 0.0
         for j in range(m):

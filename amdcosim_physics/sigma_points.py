@@ -89,7 +89,8 @@ def _draw_sigmas(x, P, scale, center, sigmas, L):
     n = x.shape[0]
     off = 0
     if center:
-        sigmas[0, :] = x
+        for j in range(x.shape[0]):
+            sigmas[0, j] = x[j]
         off = 1
     for i in range(n):
         for j in range(n):
