@@ -784,34 +784,41 @@ def cache_root() -> Path:
 
 
 def import_core(resources: Path, package: str):
-    """Import this FMU's private copy of the physics core.
+    """Import this FMU's private copy of the physics core; returns the module.
 
     fmpy and other hosts unpack an FMU into a fresh temporary folder each
     time, where numba's on-disk cache would be lost. So the package is first
     copied (once per content hash) to :func:`cache_root` and imported from
-    there; numba then reuses its compiled kernels. If that folder cannot be
-    written, the copy inside the FMU is imported and the kernels are compiled
-    afresh.
+    there, under a name made of that hash (``amd_core_<hash>``); numba then
+    reuses its compiled kernels. FMUs whose copies are equal (the FMUs of one
+    build: the plant, estimator and controllers) so share one module and one set
+    of compiled kernels in a process and on disk: a kernel they all use (the
+    structure's RK4) is compiled once, not once per FMU. Copies that differ (FMUs
+    of different builds in one host) have different names and stay apart. If that
+    folder cannot be written, the copy inside the FMU is imported under its
+    private name ``package`` and the kernels are compiled afresh.
     """
-    if package in sys.modules:
-        return sys.modules[package]
     source = Path(resources) / package
-    location = Path(resources)
     try:
-        target = cache_root() / f"{package}-{_tree_hash(source)}"
-        if not (target / package / "__init__.py").exists():
+        name = f"amd_core_{_tree_hash(source)}"
+        if name in sys.modules:
+            return sys.modules[name]
+        target = cache_root() / name
+        if not (target / name / "__init__.py").exists():
             target.parent.mkdir(parents=True, exist_ok=True)
-            tmp = Path(tempfile.mkdtemp(prefix=f".{package}-", dir=target.parent))
-            shutil.copytree(source, tmp / package)
+            tmp = Path(tempfile.mkdtemp(prefix=f".{name}-", dir=target.parent))
+            shutil.copytree(source, tmp / name)
             try:
                 os.replace(tmp, target)
             except OSError:  # another process won the race
                 shutil.rmtree(tmp, ignore_errors=True)
         location = target
     except OSError:
-        pass
+        name, location = package, Path(resources)
+        if name in sys.modules:
+            return sys.modules[name]
     sys.path.insert(0, str(location))
     try:
-        return importlib.import_module(package)
+        return importlib.import_module(name)
     finally:
         sys.path.remove(str(location))
