@@ -269,37 +269,46 @@ def build_one(name: str, out: Path | str = DEFAULT_OUT, bridge: Path | None = No
     return dest
 
 
-def build_all(out: Path | str = DEFAULT_OUT, names=None, quiet: bool = False) -> list[Path]:
-    """Build FMUs, each in a fresh child interpreter; returns their paths."""
+def build_all(out: Path | str = DEFAULT_OUT, names=None, quiet: bool = False,
+              jobs: int | None = None) -> list[Path]:
+    """Build FMUs, each in a fresh child interpreter, ``jobs`` at a time (default: one
+    per CPU core); returns their paths in the order of ``names``."""
     names = list(names or FMUS)
     for name in names:
         if name not in FMUS:
             raise ValueError(f"unknown FMU {name!r}; known: {', '.join(FMUS)}")
-    paths = []
+    jobs = max(1, int(jobs or os.cpu_count() or 1))
     with tempfile.TemporaryDirectory(prefix="amdcosim_bridge_") as tmp:
         bridge = compile_bridge(Path(tmp))
         # the win64 library reads the configuration installed with the linux64 one
         win64 = compile_win64_bridge(Path(tmp)) if bridge is not None else None
-        for name in names:
-            paths.append(_build_child(name, out, bridge, quiet, win64))
-    return paths
+        running: list[tuple[str, subprocess.Popen]] = []
+        failures = []
+        for i, name in enumerate(names):
+            running.append((name, _start_child(name, out, bridge, win64)))
+            # keep at most `jobs` children; at the end, wait for every one
+            while running and (len(running) >= jobs or i == len(names) - 1):
+                done, proc = running.pop(0)
+                stdout, stderr = proc.communicate()
+                if proc.returncode != 0:
+                    failures.append(f"building the {done} FMU failed:\n{stdout}{stderr}")
+                elif not quiet:
+                    fmu = fmu_path(done, out)
+                    print(f"built {fmu} (linux64: {export_library(fmu)}, win64: "
+                          f"{win64_library(fmu)} export library)", file=sys.stderr)
+        if failures:
+            raise RuntimeError("\n".join(failures))
+    return [fmu_path(name, out) for name in names]
 
 
-def _build_child(name: str, out, bridge: Path | None, quiet: bool,
-                 win64: Path | None = None) -> Path:
+def _start_child(name: str, out, bridge: Path | None,
+                 win64: Path | None = None) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "amd_cosim.cosim.build", "--child", name, "--out", str(out)]
     if bridge is not None:
         cmd += ["--bridge", str(bridge)]
         if win64 is not None:
             cmd += ["--win64", str(win64)]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise RuntimeError(f"building the {name} FMU failed:\n{proc.stdout}{proc.stderr}")
-    if not quiet:
-        fmu = fmu_path(name, out)
-        print(f"built {fmu} (linux64: {export_library(fmu)}, win64: {win64_library(fmu)} "
-              "export library)", file=sys.stderr)
-    return fmu_path(name, out)
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def ensure_built(out: Path | str = DEFAULT_OUT, names=None) -> dict[str, Path]:
