@@ -1,6 +1,7 @@
 """The paper scenario: strategies co-simulated through the FMUs, metrics, Table 3, files."""
 from __future__ import annotations
 
+import io
 import json
 import math
 import sys
@@ -14,7 +15,7 @@ from amdcosim_physics.supervisor import LOAD_CELL_PARAMETERS
 
 from ..controllers.setup import (ControllerChoice, EstimatorOptions, controller_start_values,
                                  gain_diagnosis, mrsmc_start_values, uses_mrsmc)
-from ..cosim import build
+from ..cosim import build, warm
 from ..reporting import interrupt
 from ..cosim.fmi_host import Component, SystemStructureError
 from ..cosim.master import Master, MasterError, Results
@@ -480,9 +481,10 @@ def run_scenario(scenario: Scenario, strategies: list[str], out_dir: Path,
         if allow and progress:
             print(f"gains {scenario.gain_name!r}: {metrics['gains']['refusal']}\n"
                   "running with allow_unstable to show the divergence", file=sys.stderr)
-    if progress:
-        print("running the FMUs (on first use on this machine their numba kernels are compiled "
-              "and cached, which takes up to a minute)", file=sys.stderr)
+    needed = {**fmus, wiring.fmu_key: wiring.path} if wiring is not None else fmus
+    warm.ensure_warm([needed[fmu] for s in strategies
+                      for _, fmu in system_for(s, controller=wiring).instances],
+                     out=sys.stderr if progress else io.StringIO())
     for strategy in strategies:
         interrupt.check()               # a Ctrl-C swallowed during the previous strategy
         try:
