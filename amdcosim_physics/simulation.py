@@ -10,6 +10,7 @@ import math
 import numpy as np
 
 from .dynamics import (N_ENERGY_RATES, N_STATE, PlantModel, RK4Integrator, _derivative_row,
+                       _rk4_rows,
                        _endstop_row, _ALPHA, _C, _DY, _K, _KA, _M, _MA, njit)
 from .parameters import ParameterError
 
@@ -44,6 +45,21 @@ def _finite_sum(x):
     for v in x:
         total += v
     return math.isfinite(total)
+
+
+@njit(cache=True)
+def _plant_advance(x, energy, a_g, U, p, config, h, substeps, work, ework, noise, xdot, out):
+    """One step of the plant in one compiled call: ``substeps`` RK4 sub-steps of length
+    ``h`` of the state ``x`` (11,) with its energy integrals ``energy`` (4,) (as
+    :meth:`RK4Integrator.step` with energy), then, if the state is finite, the response
+    ``out`` with the sensor noise row ``noise`` (:func:`_response_row`). Returns whether
+    the state is finite (False: ``out`` is left as it was)."""
+    _rk4_rows(x.reshape((1, x.shape[0])), a_g, U, p.reshape((1, p.shape[0])), config, h,
+              substeps, True, energy.reshape((1, energy.shape[0])), work, ework)
+    if not _finite_sum(x):
+        return False
+    _response_row(x, energy, a_g, U, p, config, noise, xdot, out)
+    return True
 
 
 @njit(cache=True)
@@ -186,13 +202,17 @@ class PlantSimulator:
             raise ValueError(f"non-finite input at step {self.steps_taken}: a_g={a_g!r}, U={U!r}")
         if self.actuator is not None and self.config == 3:
             U = self.actuator.apply(float(U), dt)
-        self.a_g, self.U = float(a_g), float(U)
-        self._integrator.step(self.x, self.a_g, self.U, self.p, dt, self.energy)
+        self.a_g, self.U = a_g, U = float(a_g), float(U)
+        # RK4 (RK4Integrator.step with the energy integrals), the finite check and the
+        # response in one kernel call; the noise row drawn first (the same sequence)
+        integrator = self._integrator
+        noise = self._next_noise() if self.noise_rms > 0 else self._zero_noise
         self.steps_taken += 1
-        if not _finite_sum(self.x):
+        if not _plant_advance(self.x, self.energy, a_g, U, self.p, self.config,
+                              dt / integrator.substeps, integrator.substeps, integrator._work,
+                              integrator._ework, noise, self._xdot, self._response):
             raise FloatingPointError(
                 f"the plant state became non-finite at step {self.steps_taken}")
-        self._update_response()
 
     def _update_response(self) -> None:
         noise = self._next_noise() if self.noise_rms > 0 else self._zero_noise
