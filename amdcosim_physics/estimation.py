@@ -680,7 +680,7 @@ class BoucWenUKF:
     def dof(self) -> int:
         """Measurements the next update uses: the unmasked accelerations and, once the
         pseudo-observation exists, its three rows."""
-        used = self.n_acc - bin(self.masked).count("1")
+        used = self.n_acc - (bin(self.masked).count("1") if self.masked else 0)
         return used + (self.n_z if self.n_z and self._has_z else 0)
 
     def copy_from(self, other: "BoucWenUKF") -> None:

@@ -71,6 +71,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .health import ALARM_COVARIANCE, ALARM_NIS, ALARM_OUT_OF_BOUNDS
 from .parameters import ParameterError
 
 SENSOR_LABELS = ("floor 1", "floor 2", "floor 3", "damper mass")
@@ -266,14 +267,16 @@ class SensorIsolation:
         dof = main.dof
         health = main.step(acc, a_g, U, dt)
         refused = bool(health & 8) or not math.isfinite(main.nis)
-        self._main_window.add(0.0 if refused else float(main.nis), 0.0 if refused else dof)
+        window = self._main_window
+        window.add(0.0 if refused else float(main.nis), 0.0 if refused else dof)
         self.steps = k + 1
         if not s.enabled:
             return health
-        self._watch()
+        e_main = window.mean
+        self._watch(e_main)
         if self.isolated >= 0 or self.unexplained:      # the alarm is the safe mode's
             return health
-        suspect = self._main_window.full and self._main_window.mean > s.detect_level
+        suspect = window.full and e_main > s.detect_level
         if not self.active:
             if suspect:
                 self._activate()
@@ -292,11 +295,11 @@ class SensorIsolation:
             self._decide(suspect)
         return health
 
-    def _watch(self) -> None:
-        """The unexplained-inconsistency test (module docstring), paused while a candidate
-        is being confirmed."""
+    def _watch(self, e_main: float) -> None:
+        """The unexplained-inconsistency test (module docstring) on the main filter's
+        windowed mean ``e_main``, paused while a candidate is being confirmed."""
         s = self.settings
-        if self._main_window.mean > s.alarm_level and self.evidence == 0.0:
+        if e_main > s.alarm_level and self.evidence == 0.0:
             self._over += 1
             if self._over >= s.hold_steps and not self.unexplained:
                 self.unexplained = True
@@ -363,7 +366,6 @@ def health_bits(bits: int, isolation: SensorIsolation) -> int:
     (module docstring): the chi-square NIS bit replaced by the unexplained-inconsistency
     test, the bound and covariance bits held back while the bank is deferring. Without
     the bank (disabled) the bits are the monitor's."""
-    from .health import ALARM_COVARIANCE, ALARM_NIS, ALARM_OUT_OF_BOUNDS
     if not isolation.settings.enabled:
         return bits
     bits &= ~ALARM_NIS
