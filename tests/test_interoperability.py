@@ -135,8 +135,11 @@ def test_saved_state_restores_every_fmu_bit_for_bit(fmu_dir):
 
 
 def test_fmus_and_instances_keep_their_own_modules(fmu_dir):
-    """Four FMUs and two plant instances in one process; each FMU imports only its
-    private copies of the core and the FMI support."""
+    """Four FMUs and two plant instances in one process: each FMU imports its own slave
+    module and private copy of the FMI support; the physics cores, equal by content in
+    one build, are one module named by that content (amd_core_<hash>, in the kernel
+    cache), which holds no instance state."""
+    from amd_cosim.cosim.warm import core_hash, kernel_cache_dir
     p1 = Component(fmu_dir / "plant.fmu", "plant_a")
     p2 = Component(fmu_dir / "plant.fmu", "plant_b")
     others = [Component(fmu_dir / f"{n}.fmu", n) for n in ("estimator", "controller", "ground_motion")]
@@ -148,13 +151,14 @@ def test_fmus_and_instances_keep_their_own_modules(fmu_dir):
     for name in ("amd_plant", "amd_estimator", "amd_controller", "amd_ground_motion"):
         assert name in mods, name
         assert f"{name}_fmi" in mods
-    cores = [mods[f"{n}_physics"] for n in ("amd_plant", "amd_estimator", "amd_controller")]
-    assert len({id(m) for m in cores}) == 3
-    assert len({Path(m.__file__).parent for m in cores}) == 3
-    # each FMU's module sees its own core, not another's
-    assert mods["amd_plant"].core is mods["amd_plant_physics"]
-    assert mods["amd_estimator"].core is mods["amd_estimator_physics"]
-    assert mods["amd_controller"].core is mods["amd_controller_physics"]
+    assert len({id(mods[f"{n}_fmi"]) for n in ("amd_plant", "amd_estimator", "amd_controller")}) == 3
+    cores = [mods[n].core for n in ("amd_plant", "amd_estimator", "amd_controller")]
+    assert len({id(m) for m in cores}) == 1
+    shared = cores[0]
+    assert shared.__name__ == f"amd_core_{core_hash()}"
+    assert Path(shared.__file__).parent == kernel_cache_dir() / shared.__name__
+    for n in ("amd_plant", "amd_estimator", "amd_controller"):
+        assert f"{n}_physics" not in mods     # the private name only without a cache folder
 
 
 def test_crosscheck_masters_agree_under_the_same_scheme(fmu_dir, tmp_path, monkeypatch):

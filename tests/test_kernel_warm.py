@@ -147,3 +147,18 @@ def test_a_failed_warm_up_warns_and_returns(tmp_path, monkeypatch):
     assert "warning: compiling the kernels of estimator ahead of the run failed" in text, text
     assert not warm.marker(bogus).exists()
     assert warm.cold([bogus]) == [bogus]
+
+
+def test_an_unwritable_cache_falls_back_to_the_fmus_own_copy(fmus, tmp_path):
+    """AMD_COSIM_CACHE names a file, so no cache folder can be made: the FMU imports the
+    copy inside itself under its private name and still steps (compiling afresh)."""
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    code = ("import sys; from fmpy import simulate_fmu\n"
+            "r = simulate_fmu(sys.argv[1], stop_time=0.003, step_size=0.001, output_interval=0.001)\n"
+            "print(len(r), sorted(m for m in sys.modules if m.endswith('_physics') or "
+            "m.startswith('amd_core_')))")
+    p = subprocess.run([sys.executable, "-c", code, str(fmus["plant"])], capture_output=True,
+                       text=True, env=dict(os.environ, AMD_COSIM_CACHE=str(blocker)))
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip().splitlines()[-1] == "4 ['amd_plant_physics']", p.stdout
