@@ -1,8 +1,9 @@
 """Fuzz every FMU (issue 11, section 4): seeded random parameters and inputs, each case in a
 child process (tests/fuzz_driver.py). No case may end in fmi2Fatal, a crash, a hang, a
 non-finite output read with status OK, or a refusal whose log does not name the variable.
-CI runs 120-300 cases per FMU (the LQG's 120: each of its cases designs its filter for all 16
-sensor subsets, 0.36 s a case); ``pytest -m fuzz`` runs 3000 per FMU."""
+CI runs 60-300 cases per FMU (the LQG's 60: each of its cases designs its filter for all 16
+sensor subsets, 1.3 s a case in a loaded CI run, 155 s for 120); ``pytest -m fuzz`` runs 3000
+per FMU."""
 import json
 import subprocess
 import sys
@@ -33,7 +34,7 @@ def _check(result: dict, cases: int) -> None:
 
 
 @pytest.mark.parametrize("name, cases", [("plant", 300), ("estimator", 200), ("controller", 300),
-                                         ("lqg", 120), ("ground_motion", 200)])
+                                         ("lqg", 60), ("ground_motion", 200)])
 def test_fuzz_fmu(fmu_dir, name, cases):
     _check(fuzz(fmu_dir, name, seed=11, cases=cases), cases)
 

@@ -153,4 +153,4 @@ def test_the_registry_entry_wires_the_mpc_as_the_lqg(fmu_dir):
 
 
 def test_fuzz_mpc(fmu_dir):
-    _check(fuzz(fmu_dir, "mpc", seed=26, cases=100), 100)
+    _check(fuzz(fmu_dir, "mpc", seed=26, cases=60), 60)
